@@ -1,0 +1,57 @@
+# octosweep: the two commands a new user needs are `make sweep` and `make test`.
+# Every target sets up .venv first if it is missing or older than pyproject.toml.
+
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.setup-stamp
+# The CPU build of PyTorch that lies on this machine's disk; installed before the project
+# so that the project's own torch range is already satisfied.
+TORCH  ?= torch==2.13.0
+
+.DEFAULT_GOAL := help
+.PHONY: help setup test test-slow bench bench-learn sweep tune report clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(TORCH)
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)  ## create .venv and install the project with its test tools
+
+test: $(STAMP)  ## run the test suite (slow learning checks excluded)
+	$(PY) -m pytest -q -m "not slow"
+
+test-slow: $(STAMP)  ## run only the slow learning checks
+	$(PY) -m pytest -q -m slow
+
+# The default sweep: `make sweep EXPERIMENT=thesis` runs another preset.
+EXPERIMENT ?= quick
+SWEEP      ?= multirun/$(EXPERIMENT)
+
+sweep: $(STAMP)  ## run the default sweep (conf/experiment/quick.yaml) and write its report
+	$(PY) -m octosweep -m +experiment=$(EXPERIMENT)
+	$(MAKE) --no-print-directory report SWEEP=$(SWEEP)
+
+report: $(STAMP)  ## write reports/<sweep>/index.html for SWEEP (default multirun/quick)
+	$(PY) -m analysis.report $(SWEEP) --out reports/$(notdir $(SWEEP))
+	@echo "report: reports/$(notdir $(SWEEP))/index.html"
+
+tune: $(STAMP)  ## a small Optuna random search on RandomDirection; prints the best trial
+	$(PY) -m octosweep -m +search=quick
+	cat multirun/tune_quick/optimization_results.yaml
+
+bench: $(STAMP)  ## speed benchmarks: envs, training pipeline, MPI scaling -> reports/bench/
+	$(PY) -m benchmarks.envs
+	$(PY) -m benchmarks.train
+	$(PY) -m benchmarks.mpi
+
+bench-learn: $(STAMP)  ## learning on a small budget: absolute vs thesis goal frame, DDPG vs TD3
+	$(PY) -m benchmarks.learn
+
+clean:  ## remove outputs (not .venv)
+	rm -rf outputs multirun reports

@@ -1,0 +1,55 @@
+"""Success curves as in the thesis's figure 4.2 (SPEC section 7).
+
+Each run's test success is first smoothed with a *trailing* moving average over
+``window`` epochs (epoch e averages epochs e-window+1..e, fewer at the start), then the
+median and the quartiles are taken over the runs (seeds) of a variant at each epoch. This
+order (smooth each seed, then aggregate) is what the plot script of OpenAI baselines' HER,
+which the thesis used, does; trailing rather than centred so a point never uses later epochs.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from analysis.figures import Figure, plt
+
+SMOOTHING_WINDOW = 5
+
+
+def smooth(values: pd.Series, window: int = SMOOTHING_WINDOW) -> pd.Series:
+    """Trailing moving average over ``window`` points (shorter at the start)."""
+    return values.rolling(window, min_periods=1).mean()
+
+
+def success_curves(progress: pd.DataFrame, runs: pd.DataFrame, window: int = SMOOTHING_WINDOW) -> pd.DataFrame:
+    """Tidy curve data: task, variant, epoch, median, q25, q75, n (runs at that epoch).
+
+    ``runs`` must carry ``run``, ``task`` and ``variant`` (see load.assign_variants).
+    """
+    frame = progress[["run", "epoch", "test_success"]].merge(runs[["run", "task", "variant"]], on="run")
+    frame = frame.sort_values(["run", "epoch"])
+    frame["smoothed"] = frame.groupby("run")["test_success"].transform(lambda s: smooth(s, window))
+    grouped = frame.groupby(["task", "variant", "epoch"])["smoothed"]
+    return pd.DataFrame({
+        "median": grouped.median(),
+        "q25": grouped.quantile(0.25),
+        "q75": grouped.quantile(0.75),
+        "n": grouped.count(),
+    }).reset_index()
+
+
+def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW) -> Figure:
+    """One panel per task, a median line and IQR band per variant. Returns the figure
+    (line i of a panel is variant i in sorted order, so tests can read the data back)."""
+    tasks = sorted(curves["task"].unique())
+    fig, axes = plt.subplots(1, max(len(tasks), 1), figsize=(5 * max(len(tasks), 1), 3.8), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for variant, data in curves[curves["task"] == task].groupby("variant", sort=True):
+            (line,) = ax.plot(data["epoch"], data["median"], label=variant)
+            ax.fill_between(data["epoch"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)
+        ax.set(title=task, xlabel="epoch", ylabel="test success rate", ylim=(-0.02, 1.02))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    fig.suptitle(f"median over seeds, IQR shaded, trailing mean over {window} epochs", fontsize="medium")
+    fig.tight_layout()
+    return fig

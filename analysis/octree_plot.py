@@ -1,0 +1,120 @@
+"""Octree trajectory plots exactly as SPEC section 7 (thesis 4.2.1, figs. 4.3-4.11).
+
+Three 2D projections, along x, y and z. Each pixel is a voxel column at the env's query
+depth; its red shade is the mean occupancy probability along the projected axis. Unknown
+space (no node: outside the scanned map) counts as occupancy 1, the convention of the
+observation and collision test (SPEC 2 and 4), which also matches the thesis's plots (red
+outside the walls, its remark on "white pixels outside walls"). Start: blue circle, goal:
+green circle, each step: a blue line ending in a cross, a collision: a large red cross at
+the position the move was tried from, the max step size: a red square around the agent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import octomap
+import pandas as pd
+from matplotlib.patches import Rectangle
+
+from analysis.figures import Figure, plt
+
+AXIS_NAMES = ("x", "y", "z")
+
+
+@dataclass
+class Occupancy:
+    """Occupancy probabilities of a voxel grid at one query depth.
+
+    grid: (nx, ny, nz), lower: metric corner of voxel (0, 0, 0), voxel: edge length.
+    """
+
+    grid: np.ndarray
+    lower: np.ndarray
+    voxel: float
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.lower + self.voxel * np.array(self.grid.shape)
+
+    def centres(self) -> np.ndarray:
+        """(nx, ny, nz, 3) voxel centres."""
+        axes = [self.lower[i] + self.voxel * (np.arange(n) + 0.5) for i, n in enumerate(self.grid.shape)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+
+
+def voxel_grid(bounds: np.ndarray, voxel: float) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """The grid of query-depth voxels covering bounds ((2, 3) min/max): (lower corner, shape).
+
+    OctoMap's voxels at every depth are aligned to multiples of their edge, so the grid is too.
+    """
+    bounds = np.asarray(bounds, dtype=float)
+    lower = np.floor(bounds[0] / voxel + 1e-9) * voxel
+    upper = np.ceil(bounds[1] / voxel - 1e-9) * voxel
+    shape = tuple(int(n) for n in np.round((upper - lower) / voxel))
+    return lower, shape
+
+
+def occupancy_grid(tree: octomap.OcTree, depth: int, bounds: np.ndarray, unknown: float = 1.0) -> Occupancy:
+    """Each query-depth voxel's occupancy probability (``unknown`` where no node exists)."""
+    voxel = tree.getResolution() * 2 ** (tree.getTreeDepth() - depth)
+    lower, shape = voxel_grid(bounds, voxel)
+    occupancy = Occupancy(np.empty(shape), lower, voxel)
+    flat = occupancy.grid.reshape(-1)
+    for i, centre in enumerate(occupancy.centres().reshape(-1, 3)):
+        node = tree.search(centre, depth)
+        try:
+            flat[i] = node.getOccupancy()
+        except octomap.NullPointerException:  # the binding's NULL node: unknown space
+            flat[i] = unknown
+    return occupancy
+
+
+def env_occupancy(env) -> Occupancy:
+    """occupancy_grid of a gymnasium env of the envs package (its map, query depth, bounds)."""
+    base = env.unwrapped
+    return occupancy_grid(base.tree, base.depth, base.bounds)
+
+
+def trajectory(episode: pd.DataFrame) -> dict[str, np.ndarray]:
+    """One episode's rows -> positions before each step, the attempted targets, collision
+    flags, the goal and the final position (the agent does not move on a collision)."""
+    ep = episode.sort_values("t")
+    before = ep[["x", "y", "z"]].to_numpy(float)
+    targets = before + ep[["ax", "ay", "az"]].to_numpy(float)
+    collided = ep["collision"].to_numpy(bool)
+    final = before[-1] if collided[-1] else targets[-1]
+    return {
+        "before": before, "targets": targets, "collided": collided,
+        "goal": ep[["goal_x", "goal_y", "goal_z"]].to_numpy(float)[0], "final": final,
+    }
+
+
+def plot_octree_episode(occupancy: Occupancy, episode: pd.DataFrame, max_step_size: float, title: str = "") -> Figure:
+    """The three projections of one episode. Artists carry labels for reading them back:
+    'start', 'goal', 'step' (one line per moved step), 'collision' (one marker per
+    collision), and the patch 'max step'. The image of panel k is the mean along axis k."""
+    path = trajectory(episode)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    for k, ax in enumerate(axes):
+        u, v = [i for i in range(3) if i != k]  # the two axes that remain after projecting k
+        image = occupancy.grid.mean(axis=k)  # (n_u, n_v)
+        extent = (occupancy.lower[u], occupancy.upper[u], occupancy.lower[v], occupancy.upper[v])
+        ax.imshow(image.T, origin="lower", extent=extent, cmap="Reds", vmin=0.0, vmax=1.0, interpolation="nearest")
+        for before, target, collided in zip(path["before"], path["targets"], path["collided"]):
+            if collided:
+                ax.plot(before[u], before[v], "x", color="red", markersize=16, markeredgewidth=3, label="collision")
+            else:
+                ax.plot([before[u], target[u]], [before[v], target[v]], "-x", color="blue", markersize=7, label="step")
+        ax.plot(*path["before"][0][[u, v]], "o", color="blue", markersize=10, fillstyle="none", markeredgewidth=2, label="start")
+        ax.plot(*path["goal"][[u, v]], "o", color="green", markersize=10, fillstyle="none", markeredgewidth=2, label="goal")
+        agent = path["final"]
+        ax.add_patch(Rectangle((agent[u] - max_step_size, agent[v] - max_step_size), 2 * max_step_size, 2 * max_step_size,
+                               fill=False, edgecolor="red", linewidth=1.2, label="max step"))
+        ax.set(title=f"projected along {AXIS_NAMES[k]}", xlabel=f"{AXIS_NAMES[u]} [m]", ylabel=f"{AXIS_NAMES[v]} [m]")
+        ax.set_aspect("equal")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,250 @@
+"""``python -m analysis.report RUN_OR_SWEEP_DIRS... --out reports/<sweep>``: one
+self-contained index.html (images embedded as base64 PNG) with every figure and table.
+
+Sections: runs and problems, configs compared, success curves and final-success
+statistics, the per-step metrics, octree trajectory plots, the planner reference (SPL),
+and the Optuna study's own plots and optimization_results.yaml when a root holds them.
+The parts that need a map re-create the evaluation env (the envs package); when that is
+impossible the section says why instead of failing the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import html
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from analysis.curves import plot_success_curves, success_curves
+from analysis.env import eval_env_spec, make_eval_env
+from analysis.figures import figure_png
+from analysis.load import AnalysisError, RunSet, assign_variants, differing_keys, expand_roots, load_runs
+from analysis.metrics import aggregate_metrics, plot_step_metrics, step_metrics
+from analysis.octree_plot import env_occupancy, plot_octree_episode
+from analysis.planner import VoxelPlanner, episode_summary, spl_table, spl_terms
+from analysis.stats import format_success_table, success_table
+
+# The SPEC's threshold for every task (section 5); used only if the env does not say.
+DEFAULT_DISTANCE_THRESHOLD = 0.5
+# Optuna artefacts the sweeper leaves in a sweep directory (kept generic: any PNG there).
+STUDY_DIRS = ("study", "optuna")
+STUDY_RESULTS = "optimization_results.yaml"
+
+
+@dataclass
+class Report:
+    """An HTML page under construction: sections of (title, body html)."""
+
+    title: str
+    sections: list[tuple[str, str]] = field(default_factory=list)
+
+    def add(self, title: str, *parts: str) -> None:
+        self.sections.append((title, "\n".join(parts)))
+
+    def render(self) -> str:
+        toc = "".join(f'<li><a href="#s{i}">{html.escape(t)}</a></li>' for i, (t, _) in enumerate(self.sections))
+        body = "".join(f'<section id="s{i}"><h2>{html.escape(t)}</h2>\n{b}\n</section>\n'
+                       for i, (t, b) in enumerate(self.sections))
+        return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(self.title)}</title>"
+                f"<style>{_CSS}</style></head><body><h1>{html.escape(self.title)}</h1>"
+                f"<ul class=\"toc\">{toc}</ul>\n{body}</body></html>\n")
+
+
+_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1500px}table{border-collapse:collapse;margin:1em 0}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}th{background:#eee}img{max-width:100%}"
+        "pre{background:#f6f6f6;padding:1em;overflow:auto}.note{color:#555}")
+
+
+def table(frame: pd.DataFrame, name: str) -> str:
+    """A DataFrame as an HTML table (values escaped) carrying data-table=name."""
+    return frame.to_html(index=False, border=0, na_rep="", float_format=lambda x: f"{x:.3g}").replace(
+        "<table", f'<table data-table="{html.escape(name)}"', 1)
+
+
+def image(png: bytes, alt: str) -> str:
+    return f'<p><img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}"></p>'
+
+
+def note(text: str) -> str:
+    return f'<p class="note">{html.escape(text)}</p>'
+
+
+def _runs_section(report: Report, runset: RunSet, runs: pd.DataFrame) -> None:
+    columns = [c for c in ("run", "task", "variant", "agent", "seed", "status", "epochs_done", "final_test_success",
+                           "best_test_success", "objective_name", "objective", "has_episodes") if c in runs]
+    report.add("Runs", note(f"{len(runs)} runs loaded, {int((runset.issues['action'] == 'run skipped').sum())} skipped."),
+               table(runs[columns], "runs"))
+    if len(runset.issues):
+        report.add("Problems (listed and skipped)", table(runset.issues, "issues"))
+
+
+def _configs_section(report: Report, runset: RunSet, runs: pd.DataFrame) -> None:
+    keys = differing_keys(runs, runset.config_keys)
+    if not keys:
+        report.add("Configs compared", note("All runs share one config."))
+        return
+    shared = len(runset.config_keys) - len(keys)
+    report.add("Configs compared",
+               note(f"{len(keys)} config keys differ between runs ({shared} are shared by all); the differing ones:"),
+               table(runs[["run", *keys]].astype(str), "configs"))
+
+
+def _success_section(report: Report, runset: RunSet, runs: pd.DataFrame, n_boot: int) -> None:
+    if runset.progress.empty:
+        report.add("Success", note("No progress rows."))
+        return
+    curves = success_curves(runset.progress, runs)
+    stats = success_table(runs, n_boot=n_boot)
+    report.add("Success rate during training (thesis fig. 4.2)",
+               image(figure_png(plot_success_curves(curves)), "success curves"),
+               note("Final test success of completed runs: median [IQR] over seeds; interquartile mean with a "
+                    f"stratified bootstrap 95 % CI ({n_boot} resamples; 'all tasks' rows are stratified by task)."),
+               table(format_success_table(stats), "success"))
+
+
+def _metrics_section(report: Report, runset: RunSet, runs: pd.DataFrame) -> None:
+    if runset.episodes.empty or "eval.max_step_size" not in runs:
+        report.add("Evaluation metrics per time step", note("No evaluation episodes (episodes.parquet + evaluation.json)."))
+        return
+    max_step = runs.set_index("run")["eval.max_step_size"].astype(float)
+    steps = step_metrics(runset.episodes, max_step).merge(runs[["run", "task", "variant"]], on="run")
+    parts = []
+    for task, data in steps.groupby("task", sort=True):
+        parts.append(image(figure_png(plot_step_metrics(aggregate_metrics(data), str(task))), f"metrics {task}"))
+    report.add("Evaluation metrics per time step (thesis 4.2.1)", *parts)
+
+
+def _representatives(runs: pd.DataFrame) -> pd.DataFrame:
+    """The first run (by id) with episodes of every task and variant."""
+    with_eps = runs[runs["has_episodes"]].sort_values("run")
+    return with_eps.groupby(["task", "variant"], sort=True).head(1)
+
+
+def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree_plots: int) -> None:
+    """Octree plots (first episode of one run per task and variant) and the planner's SPL."""
+    if runset.episodes.empty:
+        return
+    envs: dict[str, object] = {}
+    problems: list[str] = []
+
+    def env_of(run_id: str, path: str):
+        """(spec key, env) of a run, one env per distinct spec; (None, None) with a problem noted."""
+        try:
+            key = json.dumps(eval_env_spec(path), sort_keys=True)
+            if key not in envs:
+                envs[key] = make_eval_env(path)
+            return key, envs[key]
+        except AnalysisError as exc:
+            problems.append(f"{run_id}: {exc}")
+            return None, None
+
+    plots = []
+    for _, run in tqdm(_representatives(runs).head(max_octree_plots).iterrows(), desc="octree plots", leave=False):
+        _, env = env_of(run["run"], run["path"])
+        if env is None:
+            continue
+        episodes = runset.episodes[runset.episodes["run"] == run["run"]]
+        first = episodes[episodes["episode"] == episodes["episode"].min()]
+        fig = plot_octree_episode(env_occupancy(env), first, float(env.unwrapped.max_step_size),
+                                  title=f"{run['task']} / {run['variant']} / {run['run']}, episode {first['episode'].iloc[0]}")
+        plots.append(image(figure_png(fig), f"octree {run['run']}"))
+    report.add("Octree trajectory plots (thesis figs. 4.3-4.11)",
+               note("Red: mean occupancy along the projected axis (unknown = 1). Blue circle start, green circle goal, "
+                    "blue lines steps, red crosses collisions, red square the max step size around the agent."),
+               *plots, *(note(p) for p in problems))
+
+    problems.clear()
+    summary = episode_summary(runset.episodes)
+    planners: dict[str, VoxelPlanner] = {}
+    lengths = np.full(len(summary), np.nan)
+    thresholds = np.full(len(summary), np.nan)
+    paths = runs.set_index("run")["path"]
+    for i, row in tqdm(list(summary.iterrows()), desc="planner", leave=False):
+        key, env = env_of(row["run"], paths[row["run"]])
+        if env is None:
+            continue
+        if key not in planners:
+            planners[key] = VoxelPlanner(env.unwrapped)
+        lengths[i] = planners[key].path_length(row["start"], row["goal"])
+        thresholds[i] = getattr(env.unwrapped, "distance_threshold", DEFAULT_DISTANCE_THRESHOLD)
+    known = ~np.isnan(lengths)
+    if known.any():
+        terms = spl_terms(summary[known].reset_index(drop=True), lengths[known], thresholds[known])
+        report.add("Planner reference and SPL",
+                   note("A* over free known voxels at the query depth, 26-connected, edges checked with the env's own "
+                        "collision test. SPL = mean S*l/max(p,l) (Anderson et al. 2018), l = planner length to the goal "
+                        "minus the distance threshold; planner_success bounds what is solvable."),
+                   table(spl_table(terms, runs), "spl"), *(note(p) for p in sorted(set(problems))))
+    else:
+        report.add("Planner reference and SPL", note("No map available."), *(note(p) for p in sorted(set(problems))))
+
+
+def _study_section(report: Report, roots: Sequence[Path]) -> None:
+    parts = []
+    for root in roots:
+        for png in sorted(p for d in STUDY_DIRS for p in (root / d).rglob("*.png")):
+            parts.append(f"<h3>{html.escape(str(png.relative_to(root)))}</h3>" + image(png.read_bytes(), png.stem))
+        for yml in sorted({p for d in ("", *STUDY_DIRS) for p in (root / d).glob(STUDY_RESULTS)}):
+            parts.append(f"<h3>{html.escape(str(yml.relative_to(root)))}</h3><pre>{html.escape(yml.read_text())}</pre>")
+    if parts:
+        report.add("Optuna study", *parts)
+
+
+def build_report(patterns: Sequence[str | Path], out: str | Path, by: Sequence[str] | None = None,
+                 n_boot: int = 2000, maps: bool = True, max_octree_plots: int = 24) -> Path:
+    """Load the runs under ``patterns``, write ``out``/index.html and return its path."""
+    roots = expand_roots(patterns)
+    runset = load_runs(roots, progress_bar=True)
+    if runset.runs.empty:
+        raise AnalysisError("no usable runs: " + "; ".join(f"{r}: {p}" for r, p in zip(runset.issues["run"], runset.issues["problem"])))
+    runs = assign_variants(runset.runs, by, runset.config_keys)
+    report = Report(f"octosweep report: {', '.join(r.name or str(r) for r in roots)}")
+    steps = [
+        lambda: _runs_section(report, runset, runs),
+        lambda: _configs_section(report, runset, runs),
+        lambda: _success_section(report, runset, runs, n_boot),
+        lambda: _metrics_section(report, runset, runs),
+        *([lambda: _map_sections(report, runset, runs, max_octree_plots)] if maps else []),
+        lambda: _study_section(report, roots),
+    ]
+    for step in tqdm(steps, desc="report"):
+        step()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    index = out / "index.html"
+    index.write_text(report.render())
+    return index
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m analysis.report",
+        description="Write one self-contained HTML report (figures embedded) of run or sweep directories.")
+    parser.add_argument("paths", nargs="+", help="run directories, sweep directories or globs")
+    parser.add_argument("--out", help="output folder (default: reports/<name of the first path>)")
+    parser.add_argument("--by", nargs="+", metavar="KEY",
+                        help="config keys that define a variant (default: agent/reward_type/observation_type/"
+                             "goal_frame where they differ, else every differing key but seeds)")
+    parser.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the IQM CI")
+    parser.add_argument("--no-maps", action="store_true", help="skip octree plots and the planner (no envs needed)")
+    args = parser.parse_args(argv)
+    out = args.out or str(Path("reports") / Path(args.paths[0].rstrip("/")).name)
+    try:
+        index = build_report(args.paths, out, by=args.by, n_boot=args.bootstrap, maps=not args.no_maps)
+    except (AnalysisError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(index)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

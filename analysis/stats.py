@@ -1,0 +1,100 @@
+"""Final success per task and variant: median [IQR] over seeds, and the interquartile mean
+(IQM) with a stratified bootstrap 95 % confidence interval (Agarwal et al. 2021), beside
+the thesis's figure (SPEC section 8).
+
+"Stratified" = the bootstrap resamples seeds within each stratum (task) independently, so
+an aggregate over tasks keeps every task's weight; for a single task x variant cell it is
+the ordinary bootstrap over that cell's seeds.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from scipy.stats import trim_mean
+
+# SPEC section 8: what the thesis reports, as (upper bound on success, text). The room
+# tasks all had zero success; RandomDirection stayed below 20 % for all four variants.
+THESIS_FINAL_SUCCESS: dict[str, tuple[float, str]] = {
+    "RandomDirection": (0.20, "< 20 % (fig. 4.2, all four variants, 100 epochs)"),
+    "EmptyDeterministic": (0.0, "0 %"),
+    "EmptyRandomized": (0.0, "0 %"),
+    "WallBlind": (0.0, "0 %"),
+    "WallNear": (0.0, "0 %"),
+    "WallFar": (0.0, "0 %"),
+}
+
+
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50 % (scipy's trim_mean, 25 % cut each side)."""
+    return float(trim_mean(values, 0.25))
+
+
+def stratified_bootstrap_iqm(
+    strata: Sequence[np.ndarray], n_boot: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """IQM of all strata pooled, and its percentile bootstrap CI from resampling every
+    stratum with replacement (its own size) independently. Returns (iqm, low, high)."""
+    rng = np.random.default_rng(seed)
+    arrays = [np.asarray(s, dtype=float) for s in strata]
+    point = iqm(np.concatenate(arrays))
+    # All resamples at once: row b of `samples` is bootstrap replicate b.
+    samples = np.concatenate([a[rng.integers(0, a.size, size=(n_boot, a.size))] for a in arrays], axis=1)
+    boots = trim_mean(samples, 0.25, axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(boots, [alpha, 1.0 - alpha])
+    return point, float(low), float(high)
+
+
+def final_success(runs: pd.DataFrame) -> pd.DataFrame:
+    """Completed runs with their final test success (result.json's final_test_success)."""
+    done = runs[runs["status"] == "complete"]
+    return done[["run", "task", "variant", "seed", "final_test_success"]].dropna(subset=["final_test_success"])
+
+
+def success_table(runs: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """One row per task and variant: n seeds, median, q25, q75, IQM, its 95 % CI, the
+    thesis's figure and whether our median beats (exceeds) it; plus an "all tasks" row per
+    variant whose IQM CI is bootstrapped stratified by task."""
+    final = final_success(runs)
+    rows = []
+    for (task, variant), cell in final.groupby(["task", "variant"], sort=True):
+        rows.append(_row(task, variant, [cell["final_test_success"].to_numpy()], n_boot, seed))
+    if final["task"].nunique() > 1:
+        for variant, cells in final.groupby("variant", sort=True):
+            strata = [c["final_test_success"].to_numpy() for _, c in cells.groupby("task")]
+            rows.append(_row("all tasks", variant, strata, n_boot, seed))
+    return pd.DataFrame(rows, columns=[
+        "task", "variant", "n", "median", "q25", "q75", "iqm", "iqm_low", "iqm_high", "thesis", "beats_thesis",
+    ])
+
+
+def _row(task: str, variant: str, strata: list[np.ndarray], n_boot: int, seed: int) -> dict:
+    pooled = np.concatenate(strata)
+    point, low, high = stratified_bootstrap_iqm(strata, n_boot=n_boot, seed=seed)
+    bound, text = THESIS_FINAL_SUCCESS.get(task, (np.nan, ""))
+    median = float(np.median(pooled))
+    return {
+        "task": task, "variant": variant, "n": pooled.size, "median": median,
+        "q25": float(np.quantile(pooled, 0.25)), "q75": float(np.quantile(pooled, 0.75)),
+        "iqm": point, "iqm_low": low, "iqm_high": high, "thesis": text,
+        "beats_thesis": bool(median > bound) if np.isfinite(bound) else None,
+    }
+
+
+def format_success_table(table: pd.DataFrame) -> pd.DataFrame:
+    """The table as the report shows it: percentages, 'median [q25, q75]', 'IQM (95 % CI)'."""
+    def pct(x: float) -> str:
+        return f"{100 * x:.1f} %"
+
+    return pd.DataFrame({
+        "task": table["task"],
+        "variant": table["variant"],
+        "seeds": table["n"],
+        "median [IQR]": [f"{pct(m)} [{pct(a)}, {pct(b)}]" for m, a, b in zip(table["median"], table["q25"], table["q75"])],
+        "IQM (95 % CI)": [f"{pct(m)} ({pct(a)}, {pct(b)})" for m, a, b in zip(table["iqm"], table["iqm_low"], table["iqm_high"])],
+        "thesis (SPEC 8)": table["thesis"],
+        "median above thesis": table["beats_thesis"].map({True: "yes", False: "no"}).fillna(""),
+    })

@@ -1,0 +1,1 @@
+"""Speed benchmarks (``make bench``); each module writes its report under reports/bench/."""

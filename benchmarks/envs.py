@@ -1,0 +1,98 @@
+"""Environment speed: single-env steps/s per backend and batched steps/s per N, every task.
+
+Run ``python -m benchmarks.envs``. Prints a table and writes ``reports/bench/envs.json``:
+records {task, backend, num_envs, steps_per_s} (num_envs 0 = the single env from
+``gymnasium.make``), the compiled form's memory for geb079 at depth 16, and the two
+target ratios. Each measurement runs for a fixed wall-clock budget, not a step count, so
+the slow octomap backend takes as long as the fast one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import envs
+from envs.query import make_backend
+
+BATCH_SIZES = (1, 64, 1024, 4096)
+
+
+def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
+    env = gym.make(task_id, backend=backend)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (4096, 3)).astype(np.float32)
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < budget_s or steps < 10:
+        _, _, terminated, truncated, _ = env.step(actions[steps % len(actions)])
+        if terminated or truncated:
+            env.reset()
+        steps += 1
+    return steps / (time.perf_counter() - start)
+
+
+def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float) -> float:
+    vec = gym.make_vec(task_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (8, num_envs, 3)).astype(np.float32)
+    vec.step(actions[0])  # warm-up (first call of each kernel shape)
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < budget_s or steps < 3:
+        vec.step(actions[steps % len(actions)])
+        steps += 1
+    return steps * num_envs / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", type=float, default=0.4, help="seconds per measurement")
+    parser.add_argument("--out", default=os.path.join("reports", "bench", "envs.json"))
+    args = parser.parse_args()
+
+    records = []
+    print(f"{'task':42s} {'backend':9s} {'num_envs':>8s} {'steps/s':>12s}")
+    for task_id in envs.TASK_IDS:
+        rows = [(b, 0, _single_steps_per_s(task_id, b, args.budget)) for b in ("octomap", "compiled")]
+        rows += [("compiled", n, _batched_steps_per_s(task_id, n, args.budget)) for n in BATCH_SIZES]
+        for backend, num_envs, rate in rows:
+            records.append({"task": task_id, "backend": backend, "num_envs": num_envs, "steps_per_s": rate})
+            print(f"{task_id:42s} {backend:9s} {num_envs if num_envs else 'single':>8} {rate:12,.0f}", flush=True)
+
+    tree = envs.resolve_map("geb079.bt")
+    compiled = make_backend("compiled", tree, [16])
+    memory = {"map": "geb079.bt", "depth": 16, "compiled_bytes": compiled.nbytes,
+              "octomap_tree_bytes": int(tree.memoryUsage()),
+              "dense_grid_bytes_float32": int(np.prod(np.ceil(
+                  (np.array(tree.getMetricMax()) - np.array(tree.getMetricMin())) / tree.getResolution())) * 4)}
+    rate = {(r["task"], r["backend"], r["num_envs"]): r["steps_per_s"] for r in records}
+    ratios = {task: rate[(task, "compiled", 0)] / rate[(task, "octomap", 0)] for task in envs.TASK_IDS}
+    summary = {
+        "compiled_over_octomap_single": ratios,
+        "min_compiled_over_octomap_single": min(ratios.values()),
+        "empty_randomized_4096_steps_per_s": rate[("octree/EmptyRandomized-v0", "compiled", 4096)],
+    }
+    print(f"\ncompiled form of geb079.bt at depth 16: {memory['compiled_bytes'] / 2**20:.2f} MiB "
+          f"(OctoMap tree {memory['octomap_tree_bytes'] / 2**20:.2f} MiB, dense float32 grid "
+          f"{memory['dense_grid_bytes_float32'] / 2**20:.2f} MiB)")
+    print(f"compiled / octomap single-env speed: min {summary['min_compiled_over_octomap_single']:.1f}x")
+    print(f"EmptyRandomized batched at N=4096: {summary['empty_randomized_4096_steps_per_s']:,.0f} steps/s")
+
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    report = {"records": records, "memory": memory, "summary": summary, "budget_s": args.budget,
+              "machine": {"python": platform.python_version(), "processor": platform.processor(),
+                          "cpu_count": os.cpu_count()}}
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(report, f, indent=2)
+    os.replace(tmp, args.out)  # only complete files exist
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

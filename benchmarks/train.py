@@ -1,0 +1,105 @@
+"""How much our training pipeline costs on top of the bare network updates.
+
+In one run, alternately: (a) the compute floor, a bare PyTorch DDPG update of the thesis's
+3 x 256 actor and critic on a random batch of 256 (target, critic step, actor step); (b) our
+pipeline, whole epochs of the thesis protocol (rollouts, HER sampling and relabelling,
+normaliser, gradient steps, Polyak, test rollouts, bookkeeping) on RandomDirection and
+EmptyRandomized, per update. Overhead = (b) / (a) - 1; the target is < 25 % at
+n_batches = 40. Writes reports/bench/train.json.
+
+    python -m benchmarks.train [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch as th
+from torch import nn
+
+from octosweep.config import compose
+from octosweep.distributed import LocalComm
+from octosweep.trainer import Trainer
+
+OUT = Path("reports/bench/train.json")
+TASKS = {"RandomDirection": "random_direction", "EmptyRandomized": "empty_randomized"}
+
+
+def mlp(n_in: int, n_out: int, hidden: int = 256, depth: int = 3) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(depth):
+        layers += [nn.Linear(n_in if i == 0 else hidden, hidden), nn.ReLU()]
+    return nn.Sequential(*layers, nn.Linear(hidden, n_out))
+
+
+def bare_update_seconds(obs_dim: int, n_updates: int, batch: int = 256) -> float:
+    """Seconds per bare DDPG update (the floor: no replay buffer, no env, no bookkeeping)."""
+    actor, critic = mlp(obs_dim, 3), mlp(obs_dim + 3, 1)
+    actor_t, critic_t = mlp(obs_dim, 3), mlp(obs_dim + 3, 1)
+    opt_a, opt_c = th.optim.Adam(actor.parameters(), 1e-3), th.optim.Adam(critic.parameters(), 1e-3)
+    obs, next_obs = th.randn(batch, obs_dim), th.randn(batch, obs_dim)
+    actions, rewards = th.rand(batch, 3) * 2 - 1, -th.rand(batch, 1)
+
+    def update() -> None:
+        with th.no_grad():
+            next_q = critic_t(th.cat([next_obs, th.tanh(actor_t(next_obs))], 1))
+            target = (rewards + 0.98 * next_q).clamp(-50, 0)
+        loss = (critic(th.cat([obs, actions], 1)) - target).pow(2).mean()
+        opt_c.zero_grad(); loss.backward(); opt_c.step()
+        pi = th.tanh(actor(obs))
+        loss = -critic(th.cat([obs, pi], 1)).mean() + pi.pow(2).mean()
+        opt_a.zero_grad(); loss.backward(); opt_a.step()
+
+    for _ in range(10):
+        update()
+    start = time.perf_counter()
+    for _ in range(n_updates):
+        update()
+    return (time.perf_counter() - start) / n_updates
+
+
+def pipeline_update_seconds(task: str, n_cycles: int) -> tuple[float, int, int]:
+    """Seconds per update of our pipeline, over one epoch after a warm-up epoch."""
+    cfg = compose(f"task={task}", f"protocol.n_cycles={n_cycles}")
+    trainer = Trainer(cfg, LocalComm(), seed=0)
+    trainer.run_epoch()  # warm-up: fills the buffer, compiles the env's kernels
+    updates, steps = trainer.agent._n_updates, trainer.env_steps
+    start = time.perf_counter()
+    trainer.run_epoch()
+    seconds = time.perf_counter() - start
+    trainer.close()
+    return seconds / (trainer.agent._n_updates - updates), trainer.agent._n_updates - updates, trainer.env_steps - steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=3, help="alternations of floor and pipeline")
+    parser.add_argument("--cycles", type=int, default=5, help="cycles per timed epoch (40 batches each)")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    records = []
+    for name, task in TASKS.items():
+        obs_dim = 26 + 3 + 3  # observation + achieved + desired goal (visual range 1)
+        floor, ours = [], []
+        for _ in range(args.repeats):
+            floor.append(bare_update_seconds(obs_dim, n_updates=40 * args.cycles))
+            per_update, updates, env_steps = pipeline_update_seconds(task, args.cycles)
+            ours.append(per_update)
+        f, p = statistics.median(floor), statistics.median(ours)
+        records.append(dict(task=name, n_batches=40, batch_size=256, hidden="3x256", torch_threads=1,
+                            bare_update_ms=f * 1e3, pipeline_update_ms=p * 1e3, overhead=p / f - 1,
+                            updates_per_epoch=updates, env_steps_per_epoch=env_steps))
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(records, indent=2) + "\n")
+    print(f"{'task':<16} {'bare ms':>8} {'ours ms':>8} {'overhead':>9}")
+    for r in records:
+        print(f"{r['task']:<16} {r['bare_update_ms']:8.2f} {r['pipeline_update_ms']:8.2f} {r['overhead']:9.1%}")
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,38 @@
+# @package _global_
+# A small random search on RandomDirection for `make tune`: 12 trials of 5 short epochs,
+# a few minutes on 2 cores, with median pruning after 3 complete trials.
+#   python -m octosweep -m +search=quick
+defaults:
+  - override /hydra/sweeper: optuna
+
+name: tune_quick
+task:
+  eval_episodes: 10
+epochs: 5
+protocol:
+  n_cycles: 5
+  n_batches: 10
+
+hydra:
+  sweep:
+    # One dir per trial: the app's default, named by all overrides, outgrows the 255-byte
+    # limit of a file name with this many params.
+    subdir: ${task.name}/trial_${trial.number}
+  sweeper:
+    study_name: ${name}
+    n_trials: 12
+    n_jobs: 1
+    sampler:
+      name: random
+      seed: 0
+    pruner:
+      name: median
+      n_startup_trials: 3
+      n_warmup_steps: 1
+    params:
+      agent.actor_lr: tag(log, interval(1e-4, 1e-2))
+      agent.critic_lr: tag(log, interval(1e-4, 1e-2))
+      agent.random_eps: interval(0.0, 0.5)
+      agent.noise_eps: interval(0.0, 0.5)
+      agent.hidden_size: choice(64, 128, 256)
+      agent.replay_k: range(0, 9)

@@ -1,0 +1,6 @@
+# Around a floating wall in the middle of the room, visual range 1 (thesis 4.4.4).
+name: WallNear
+id: octree/WallNear-v0
+max_episode_steps: 200
+eval_episodes: 1
+kwargs: {}

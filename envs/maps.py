@@ -1,0 +1,186 @@
+"""Building and loading the OctoMap trees the environments navigate.
+
+A map is described by plain data so that Hydra configs can store it:
+
+* a path to a ``.bt``/``.ot`` file, or the name of a file shipped in ``envs/data``
+  (``"geb079.bt"``);
+* ``{"type": "room", "resolution": r, "size": [sx, sy, sz], "origin": [ox, oy, oz],
+  "wall_range": [[x0, y0, z0], [x1, y1, z1]] or None}``: the thesis's generated rooms;
+* ``{"type": "points", "resolution": r, "clouds": [...], "origins": [...],
+  "max_range": -1.0}``: scans a user brings, each cloud an (n, 3) array or a PLY/PCD path.
+
+An ``octomap.OcTree`` is accepted as is. Built trees are cached per description within
+a process, so creating many environments on one map is cheap; the trees are never
+modified by the environments.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Sequence
+from typing import Any, Union
+
+import numpy as np
+import octomap
+
+from envs.pointcloud import read_point_cloud
+
+DATA_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+
+MapSpec = Union[str, os.PathLike, dict, octomap.OcTree]
+
+
+def _vector3(value: Any, name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (3,) or not np.isfinite(array).all():
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    return array
+
+
+def _room_wall_points(resolution: float, size: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Centres of the one-voxel shell just outside the box ``origin +- size / 2``."""
+    low = np.floor((origin - size / 2) / resolution).astype(np.int64) - 1
+    high = np.ceil((origin + size / 2) / resolution).astype(np.int64)  # index of the outer layer
+    axes = [np.arange(lo, hi + 1) for lo, hi in zip(low, high)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    on_shell = ((grid == low) | (grid == high)).any(axis=-1)
+    return (grid[on_shell] + 0.5) * resolution
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_room(resolution: float, size: tuple, origin: tuple, wall_range: tuple | None) -> octomap.OcTree:
+    tree = octomap.OcTree(resolution)
+    size_a, origin_a = np.array(size), np.array(origin)
+    # Every ray starts at the origin and ends on one wall voxel: the inside becomes free
+    # and known, the walls occupied, everything beyond them stays unknown.
+    tree.insertPointCloud(_room_wall_points(resolution, size_a, origin_a), origin_a)
+    if wall_range is not None:
+        low, high = np.array(wall_range)
+        axes = [np.arange(lo, hi, resolution) for lo, hi in zip(low, high)]
+        points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        for point in points:
+            tree.updateNode(point, True, True)  # lazy: inner nodes are updated once below
+        tree.updateInnerOccupancy()
+    return tree
+
+
+def make_room(resolution: float, size: Sequence[float], origin: Sequence[float] = (0, 0, 0),
+              wall_range: Sequence[Sequence[float]] | None = None) -> octomap.OcTree:
+    """The thesis's generated room: an empty box of ``size`` centred on ``origin``.
+
+    ``wall_range`` ((2, 3) min/max corners) adds an occupied block inside it.
+    """
+    resolution = float(resolution)
+    if not np.isfinite(resolution) or resolution <= 0:
+        raise ValueError(f"resolution must be a positive number, got {resolution!r}")
+    size_a = _vector3(size, "size")
+    if (size_a <= 0).any():
+        raise ValueError(f"size must be positive in every axis, got {size!r}")
+    origin_a = _vector3(origin, "origin")
+    wall = None
+    if wall_range is not None:
+        wall_a = np.asarray(wall_range, dtype=np.float64)
+        if wall_a.shape != (2, 3) or not (wall_a[1] - wall_a[0] >= resolution).all():
+            raise ValueError(f"wall_range must be (2, 3) min/max corners at least one voxel apart, got {wall_range!r}")
+        wall = tuple(map(tuple, wall_a.tolist()))
+    return _cached_room(resolution, tuple(size_a.tolist()), tuple(origin_a.tolist()), wall)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_file(path: str, mtime: float) -> octomap.OcTree:
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if path.endswith(".bt") and not head.startswith(b"# Octomap OcTree binary file"):
+        raise ValueError(f"map {path!r} is not an OctoMap binary (.bt) file")
+    if path.endswith(".ot") and not head.startswith(b"# Octomap OcTree file"):
+        raise ValueError(f"map {path!r} is not an OctoMap (.ot) file")
+    tree = octomap.OcTree.read(path.encode()) if path.endswith(".ot") else octomap.OcTree(path.encode())
+    if tree is None or tree.getRoot() is None or tree.getNumLeafNodes() == 0:
+        raise ValueError(f"map {path!r} is corrupt or empty")
+    return tree
+
+
+def load_tree(path: str | os.PathLike) -> octomap.OcTree:
+    """Load a ``.bt`` or ``.ot`` file (a bare name is looked up in the shipped ``envs/data``)."""
+    path = os.fspath(path)
+    if not os.path.exists(path) and os.path.exists(os.path.join(DATA_DIR, path)):
+        path = os.path.join(DATA_DIR, path)
+    if not path.endswith((".bt", ".ot")):
+        raise ValueError(f"map file {path!r} must end in .bt or .ot")
+    if not os.path.isfile(path):
+        raise ValueError(f"map file {path!r} does not exist")
+    path = os.path.abspath(path)
+    try:
+        return _cached_file(path, os.path.getmtime(path))
+    except (RuntimeError, octomap.NullPointerException) as error:
+        raise ValueError(f"map {path!r} is corrupt ({error})") from None
+
+
+def tree_from_point_clouds(clouds: Sequence[np.ndarray | str | os.PathLike],
+                           origins: Sequence[Sequence[float]], resolution: float,
+                           max_range: float = -1.0) -> octomap.OcTree:
+    """Build a tree from scans: each cloud (array or PLY/PCD path) with its sensor origin."""
+    resolution = float(resolution)
+    if not np.isfinite(resolution) or resolution <= 0:
+        raise ValueError(f"resolution must be a positive number, got {resolution!r}")
+    if len(clouds) == 0 or len(clouds) != len(origins):
+        raise ValueError(f"origins must give one sensor origin per cloud ({len(clouds)} clouds, {len(origins)} origins)")
+    tree = octomap.OcTree(resolution)
+    for cloud, origin in zip(clouds, origins):
+        points = read_point_cloud(cloud) if isinstance(cloud, (str, os.PathLike)) else np.asarray(cloud, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"clouds must be (n, 3) arrays of points, got shape {points.shape}")
+        if len(points) == 0:
+            raise ValueError("clouds: a point cloud is empty")
+        if not np.isfinite(points).all():
+            raise ValueError("clouds: a point cloud holds non-finite coordinates")
+        tree.insertPointCloud(np.ascontiguousarray(points), _vector3(origin, "origins"), float(max_range))
+    return tree
+
+
+def _freeze(value: Any) -> Any:
+    """A hashable, canonical form of plain data (lists of numbers become tuples)."""
+    if isinstance(value, np.ndarray):
+        return ("ndarray", value.shape, value.dtype.str, value.tobytes())
+    if isinstance(value, dict):
+        return tuple(sorted((k, _freeze(v)) for k, v in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze(v) for v in value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value
+
+
+_points_cache: dict = {}
+
+
+def _cached_points(spec: dict) -> octomap.OcTree:
+    """Point-cloud trees cached by the content of their description (arrays included)."""
+    key = _freeze(spec)
+    if key not in _points_cache:
+        if len(_points_cache) >= 16:
+            _points_cache.pop(next(iter(_points_cache)))  # oldest first
+        _points_cache[key] = tree_from_point_clouds(
+            spec.get("clouds", []), spec.get("origins", []), spec.get("resolution", 0.1), spec.get("max_range", -1.0))
+    return _points_cache[key]
+
+
+def resolve_map(spec: MapSpec) -> octomap.OcTree:
+    """Turn a map description (see the module docstring) into an ``octomap.OcTree``."""
+    if isinstance(spec, octomap.OcTree):
+        return spec
+    if isinstance(spec, (str, os.PathLike)):
+        return load_tree(spec)
+    if not isinstance(spec, dict):
+        raise ValueError(f"map must be a path, a dict or an octomap.OcTree, got {type(spec).__name__}")
+    kind = spec.get("type")
+    if kind == "room":
+        unknown = set(spec) - {"type", "resolution", "size", "origin", "wall_range"}
+        if unknown:
+            raise ValueError(f"map: unknown room keys {sorted(unknown)}")
+        return make_room(spec.get("resolution", 1.0), spec["size"], spec.get("origin", (0, 0, 0)), spec.get("wall_range"))
+    if kind == "points":
+        return _cached_points(spec)
+    raise ValueError(f"map: unknown map type {kind!r} (use 'room' or 'points', or give a file path)")
+

@@ -1,0 +1,131 @@
+"""N episodes stepped as numpy arrays in one process: ``NavigationTask`` on a batch of N.
+
+Seeds, sampling order, time limit and autoreset follow gymnasium's ``SyncVectorEnv``
+over N ``OctreeEnv`` (wrapped in ``TimeLimit``), so the two give identical results.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from envs.navigation import NavigationTask
+
+
+class OctreeVectorEnv(VectorEnv):
+    """Batched ``OctreeEnv``: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``."""
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **kwargs: Any) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if max_episode_steps is not None and (not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        try:
+            autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be 'NextStep' or 'SameStep', got {autoreset_mode!r}") from None
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+        self.task = NavigationTask(**kwargs)
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = max_episode_steps
+        self.autoreset_mode = autoreset_mode
+        self.metadata = {"autoreset_mode": autoreset_mode}
+        self.single_observation_space = self.task.observation_space
+        self.single_action_space = self.task.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.max_step_size = self.task.max_step_size
+        n = self.num_envs
+        self.positions, self.goals = np.zeros((n, 3)), np.zeros((n, 3))
+        self._frozen, self._steps = np.zeros((n, 3)), np.zeros((n, 3))
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._rngs: list[np.random.Generator | None] = [None] * n
+
+    def _reset_envs(self, indices: np.ndarray) -> None:
+        for i in indices:
+            if self._rngs[i] is None:  # like Env.reset(seed=None) on a fresh env
+                self._rngs[i], _ = seeding.np_random(None)
+            self.positions[i], self.goals[i], self._frozen[i] = self.task.reset_one(self._rngs[i])
+        self._steps[indices] = 0.0
+        self._elapsed[indices] = 0
+        self._autoreset[indices] = False
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        return self.task.observe(self.positions, self.goals, self._steps, self._frozen)
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]  # SyncVectorEnv's convention
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int or a list of {n} seeds, got {len(seeds)}")
+        mask = np.ones(n, dtype=bool) if options is None or "reset_mask" not in options else np.asarray(options["reset_mask"], dtype=bool)
+        if mask.shape != (n,):
+            raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+        for i, s in enumerate(seeds):
+            if s is not None and mask[i]:
+                self._rngs[i], _ = seeding.np_random(s)
+        self._reset_envs(np.flatnonzero(mask))
+        return self._observe(), {}
+
+    def step(self, actions: Any):
+        n = self.num_envs
+        actions = self.task.check_actions(actions, n)
+        rewards = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        info = {key: np.zeros(n, dtype=dtype) for key, dtype in
+                (("is_success", bool), ("collision", bool), ("distance", np.float64))}
+        # NEXT_STEP: agents whose episode ended last step reset now instead of moving.
+        pending = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
+        active = np.flatnonzero(~pending)
+        if len(active):
+            positions, steps, r, term, step_info = self.task.move(
+                self.positions[active], self.goals[active], self._frozen[active], actions[active])
+            self.positions[active], self._steps[active] = positions, steps
+            rewards[active], terminated[active] = r, term
+            for key, value in step_info.items():
+                info[key][active] = value
+            self._elapsed[active] += 1
+            if self.max_episode_steps is not None:
+                truncated[active] = self._elapsed[active] >= self.max_episode_steps
+        infos: dict[str, Any] = {}
+        done = terminated | truncated
+        shown = ~pending
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            ended = np.flatnonzero(done)
+            final = self._observe()
+            final_obs = np.full(n, None, dtype=object)
+            for i in ended:
+                final_obs[i] = {key: value[i] for key, value in final.items()}
+            infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
+            infos["final_info"] = {}
+            for key, value in info.items():
+                infos["final_info"][key] = np.where(done, value, np.zeros_like(value))
+                infos["final_info"][f"_{key}"] = done.copy()
+            self._reset_envs(ended)
+            shown = ~done  # the reset's (empty) info replaces the step info of ended envs
+        for key, value in info.items():
+            if shown.any():  # SyncVectorEnv has no key at all when no env reported it
+                infos[key] = np.where(shown, value, np.zeros_like(value))
+                infos[f"_{key}"] = shown.copy()
+        if pending.any():
+            self._reset_envs(np.flatnonzero(pending))
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = done
+        return self._observe(), rewards, terminated, truncated, infos
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """Batched reward, as ``OctreeEnv.compute_reward``."""
+        return self.task.compute_reward(achieved_goal, desired_goal, info)

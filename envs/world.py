@@ -1,0 +1,93 @@
+"""An octree read at one query depth: the observation pattern, segment collisions and
+free-space tests, all on batches of positions.
+
+Single and vector environments both use this class, so they share one implementation of
+what the agent sees and where it may move.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import octomap
+
+from envs.query import make_backend
+
+# The thesis's order: product((0, -1, 1), repeat=3) without the leading (0, 0, 0).
+DIRECTIONS = np.array(list(itertools.product((0, -1, 1), repeat=3))[1:], dtype=np.float64)
+
+
+class OctreeWorld:
+    """What a tree looks like to the agent at query depth ``depth``."""
+
+    def __init__(self, tree: octomap.OcTree, depth: int | None, visual_range: int, backend: str) -> None:
+        tree_depth = int(tree.getTreeDepth())
+        depth = tree_depth if depth is None else depth
+        if not isinstance(depth, (int, np.integer)) or not 1 <= depth <= tree_depth:
+            raise ValueError(f"depth must be an integer in 1..{tree_depth} (the tree depth), got {depth!r}")
+        if not isinstance(visual_range, (int, np.integer)) or visual_range < 0:
+            raise ValueError(f"visual_range must be an integer >= 0, got {visual_range!r}")
+        if visual_range > depth:
+            # Layer i reads depth - i, and OctoMap treats depth 0 as "finest".
+            raise ValueError(f"visual_range must be <= depth ({depth}), got {visual_range}")
+        if tree.getRoot() is None:
+            raise ValueError("map is empty (the tree has no nodes)")
+        self.tree = tree
+        self.depth = int(depth)
+        self.visual_range = int(visual_range)
+        self.voxel_size = float(tree.getResolution()) * 2 ** (tree_depth - self.depth)
+        self.bounds = np.array([tree.getMetricMin(), tree.getMetricMax()], dtype=np.float64)
+        self.occupancy_threshold_log = np.float32(tree.getOccupancyThresLog())
+        # Layer i: voxel edge r * 2**i read at depth d - i, offset r * 1 (i = 0) or r * (2**i + 0.5).
+        magnitudes = [self.voxel_size * (1.0 if i == 0 else 2 ** i + 0.5) for i in range(self.visual_range)]
+        self.offsets = np.ascontiguousarray(
+            np.concatenate([DIRECTIONS * m for m in magnitudes]) if magnitudes else np.zeros((0, 3)))
+        self.offset_layer = np.repeat(np.arange(self.visual_range, dtype=np.int64), len(DIRECTIONS))
+        self.backend = make_backend(backend, tree, [self.depth - i for i in range(max(self.visual_range, 1))])
+
+    @property
+    def observation_size(self) -> int:
+        return len(self.offsets)
+
+    def observe(self, positions: np.ndarray, observation_type: str) -> np.ndarray:
+        """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node."""
+        logodds = self.backend.sample(positions, self.offsets, self.offset_layer)
+        unknown = np.isnan(logodds)
+        if observation_type == "continuous":
+            # OctoMap's probability(): 1 - 1 / (1 + exp(logodds)), in double.
+            values = 1.0 - 1.0 / (1.0 + np.exp(logodds.astype(np.float64)))
+        else:
+            values = (logodds >= self.occupancy_threshold_log).astype(np.float64)
+        return np.where(unknown, 1.0, values).astype(np.float32)
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: inside the map's metric bounds."""
+        return ((points >= self.bounds[0]) & (points <= self.bounds[1])).all(axis=-1)
+
+    def collides(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(n,) bool: the segment leaves the map or touches an occupied or unknown voxel."""
+        starts, ends = np.atleast_2d(starts), np.atleast_2d(ends)
+        out = ~(self.inside(starts) & self.inside(ends))  # the box is convex: ends suffice
+        check = ~out
+        if check.any():
+            out[check] = self.backend.blocked(starts[check], ends[check])
+        return out
+
+    def is_free(self, points: np.ndarray) -> np.ndarray:
+        """(n,) bool: inside the map and free and known at the query depth."""
+        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        values = self.backend.logodds(points, self.depth)
+        return self.inside(points) & (values < self.occupancy_threshold_log)
+
+    def cell_centres(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Centres of the query-depth voxels that the box [low, high] touches, (n, 3)."""
+        info = self.backend.info
+        shift = info.tree_depth - self.depth
+        first = (np.floor(low * info.inv_res).astype(np.int64) + info.max_val) >> shift
+        last = (np.floor(high * info.inv_res).astype(np.int64) + info.max_val) >> shift
+        if np.prod(last - first + 1) > 5_000_000:
+            raise ValueError(f"range {low.tolist()}..{high.tolist()} spans too many voxels to check")
+        axes = [np.arange(a, b + 1) for a, b in zip(first, last)]
+        cells = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        return info.cell_centres(cells, self.depth)

@@ -1,0 +1,157 @@
+"""``hydra/launcher=mpi``: each job of a multirun is a child process, ``max_parallel`` at once.
+
+A child is ``python -m <app> <job overrides> hydra.run.dir=<job dir>``, an ordinary single
+run of the app; when its ``mpi.ranks`` is above 1 the app spreads it over MPI ranks itself
+(``octosweep.mpi_run``). The child writes its JobReturn next to its run directory
+(:class:`SaveJobReturn`), so return values and exceptions, ``optuna.TrialPruned`` included,
+reach the sweeper unchanged. A failed job is a FAILED JobReturn; the other jobs go on.
+"""
+
+# No `from __future__ import annotations`: Hydra imports plugin modules outside sys.modules,
+# where dataclasses cannot resolve string annotations.
+import logging
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.utils import JobReturn, JobStatus, configure_log, filter_overrides, setup_globals
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from hydra_plugins.octosweep_mpi_launcher.child import (
+    RETURN_FILE,
+    SaveJobReturn,
+    app_command,
+    callback_override,
+    child_overrides,
+    load_job_return,
+)
+
+log = logging.getLogger(__name__)
+
+OUTPUT_FILE = Path(".launcher") / "output.log"
+ERROR_TAIL_LINES = 20
+
+
+@dataclass
+class MpiLauncherConf:
+    _target_: str = "hydra_plugins.octosweep_mpi_launcher.launcher.MpiLauncher"
+    # Jobs running at once. Cores used = max_parallel * ranks.
+    max_parallel: int = 1
+    # MPI ranks per job, passed to every job as mpi.ranks=N; null keeps each job's mpi.ranks.
+    ranks: Optional[int] = None
+    # The app's module (python -m <app_module>); null: the module or script this multirun runs.
+    app_module: Optional[str] = None
+
+
+ConfigStore.instance().store(group="hydra/launcher", name="mpi", node=MpiLauncherConf)
+
+
+@dataclass
+class ChildJob:
+    """One job of the multirun: its number, overrides, run directory and command line."""
+
+    idx: int
+    overrides: list[str]
+    run_dir: Path
+    command: list[str]
+    ranks: int
+
+    def run(self) -> JobReturn:
+        """Run the child to its end; its JobReturn, or a FAILED one if it left none."""
+        (self.run_dir / RETURN_FILE).unlink(missing_ok=True)  # a stale one from a previous try
+        output = self.run_dir / OUTPUT_FILE
+        output.parent.mkdir(parents=True, exist_ok=True)
+        start = time.monotonic()
+        with output.open("wb") as out:
+            code = subprocess.run(self.command, stdout=out, stderr=subprocess.STDOUT).returncode
+        ret = load_job_return(self.run_dir / RETURN_FILE)
+        if ret is None:  # the child died before Hydra finished the job (or failed to start)
+            ret = JobReturn(overrides=self.overrides, status=JobStatus.FAILED, working_dir=str(self.run_dir))
+            ret.return_value = RuntimeError(
+                f"job #{self.idx} exited with {code} without a result; its output ends:\n{_tail(output)}"
+            )
+        log.info("#%d %s in %.0f s (%s)", self.idx, ret.status.name, time.monotonic() - start, output)
+        return ret
+
+
+def _tail(path: Path) -> str:
+    lines = path.read_text(errors="replace").splitlines()
+    return "\n".join(lines[-ERROR_TAIL_LINES:])
+
+
+def _check_distinct_run_dirs(jobs: list[ChildJob]) -> None:
+    """Two jobs in one directory would run at once and overwrite each other's files."""
+    seen: dict[Path, int] = {}
+    for job in jobs:
+        if job.run_dir in seen:
+            raise ValueError(
+                f"jobs #{seen[job.run_dir]} and #{job.idx} would share the run directory {job.run_dir}: "
+                "they differ only in keys left out of its name (hydra.job.config.override_dirname.exclude_keys)"
+            )
+        seen[job.run_dir] = job.idx
+
+
+class MpiLauncher(Launcher):
+    def __init__(self, max_parallel: int = 1, ranks: Optional[int] = None, app_module: Optional[str] = None) -> None:
+        if max_parallel < 1:
+            raise ValueError(f"hydra.launcher.max_parallel must be at least 1, got {max_parallel}")
+        if ranks is not None and ranks < 1:
+            raise ValueError(f"hydra.launcher.ranks must be at least 1 (or null), got {ranks}")
+        self.max_parallel = max_parallel
+        self.ranks = ranks
+        self.app_module = app_module
+        self.config: Optional[DictConfig] = None
+        self.hydra_context: Optional[HydraContext] = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        # The task function is not called here: each child process runs it.
+        self.config = config
+        self.hydra_context = hydra_context
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        assert self.config is not None and self.hydra_context is not None, "setup() first"
+        setup_globals()
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        jobs = [self._job(initial_job_idx + i, list(o)) for i, o in enumerate(job_overrides)]
+        _check_distinct_run_dirs(jobs)
+        cores = os.cpu_count() or 1
+        widest = max((j.ranks for j in jobs), default=1) * min(self.max_parallel, len(jobs))
+        log.info("launching %d jobs, %d at a time, up to %d ranks on %d cores", len(jobs), self.max_parallel,
+                 widest, cores)
+        if widest > cores:
+            log.warning("up to %d ranks on %d cores: the jobs will be slower than they would alone", widest, cores)
+        for job in jobs:
+            log.info("\t#%d : %s", job.idx, " ".join(filter_overrides(job.overrides)))
+        # Threads only wait on child processes, so a thread per running job is enough.
+        with ThreadPoolExecutor(max_workers=self.max_parallel) as pool:
+            return list(pool.map(ChildJob.run, jobs))
+
+    def _job(self, idx: int, overrides: list[str]) -> ChildJob:
+        """The child of job ``idx``: its run directory resolved as Hydra's sweep would."""
+        if self.ranks is not None:
+            overrides = [*overrides, f"mpi.ranks={self.ranks}"]
+        config = self.hydra_context.config_loader.load_sweep_config(self.config, overrides)
+        with open_dict(config):
+            config.hydra.job.id = idx
+            config.hydra.job.num = idx
+        # ${hydra:...} in the sweep dir resolves against the job's own Hydra config.
+        previous = HydraConfig.instance().cfg
+        HydraConfig.instance().set_config(config)
+        try:
+            run_dir = Path(config.hydra.sweep.dir, str(config.hydra.sweep.subdir)).resolve()
+        finally:
+            HydraConfig.instance().cfg = previous
+        args = child_overrides(overrides, self.config.hydra.overrides.hydra, run_dir)
+        command = [sys.executable, *app_command(self.app_module), *args, f"hydra.job.num={idx}",
+                   callback_override("octosweep_job_return", SaveJobReturn)]
+        ranks = int(OmegaConf.select(config, "mpi.ranks", default=1))
+        return ChildJob(idx, overrides, run_dir, command, ranks)

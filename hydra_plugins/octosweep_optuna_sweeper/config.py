@@ -1,0 +1,57 @@
+"""Structured config of the Optuna sweeper, registered as ``hydra/sweeper=optuna``."""
+# No "from __future__ import annotations" in this package: Hydra scans its modules without
+# registering them in sys.modules, where dataclasses look string annotations up.
+
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional
+
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class SamplerConf:
+    """``random`` (the default) or ``tpe``, seeded."""
+
+    name: str = "random"
+    seed: Optional[int] = 0
+    # TPE only: random trials before the model takes over.
+    n_startup_trials: int = 10
+
+
+@dataclass
+class PrunerConf:
+    """``none``, ``median`` or ``hyperband``; steps are epochs (see octosweep.trial.build_pruner)."""
+
+    name: str = "median"
+    n_startup_trials: int = 5
+    n_warmup_steps: int = 0
+    min_resource: int = 1
+    max_resource: Any = "auto"
+    reduction_factor: int = 3
+
+
+@dataclass
+class OptunaSweeperConf:
+    _target_: str = "hydra_plugins.octosweep_optuna_sweeper.optuna_sweeper.OptunaSweeper"
+    study_name: str = "octosweep"
+    # Any SQLAlchemy URL; null = sqlite:///<absolute sweep dir>/optuna.db.
+    storage: Optional[str] = None
+    direction: str = "maximize"
+    # Trials of the whole study (all sweeper processes together, resumed runs included).
+    n_trials: int = 20
+    # Trials launched together in one batch through the configured launcher.
+    n_jobs: int = 1
+    # The sweep stops once more than this fraction of n_trials has failed.
+    max_failure_rate: float = 0.5
+    # A trial whose sweeper has not beaten its heart for grace_period seconds is taken as
+    # left behind by a killed sweeper: it is failed and re-queued with the same params. A
+    # sweeper whose remaining budget is held by other processes polls every heartbeat_interval.
+    heartbeat_interval: int = 10
+    grace_period: int = 60
+    sampler: SamplerConf = field(default_factory=SamplerConf)
+    pruner: PrunerConf = field(default_factory=PrunerConf)
+    # Search space in Hydra's override grammar, e.g. {"agent.actor_lr": "tag(log, interval(1e-4, 1e-2))"}.
+    params: Dict[str, Any] = field(default_factory=dict)
+
+
+ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf, provider="octosweep")

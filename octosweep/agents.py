@@ -1,0 +1,228 @@
+"""The HER agents: stable-baselines3's DDPG, TD3 and SAC with what the thesis's agent adds.
+
+SB3 lacks four things of OpenAI baselines' HER agent (SPEC section 6), added here in one
+gradient step shared by the three algorithms' subclasses:
+
+- an L2 penalty on the actor's actions (``action_l2``, on pi / max_u, max_u = 1 here);
+- the critic target clipped to ``[-1 / (1 - gamma), 0]`` (returns of -1/0 rewards);
+- target networks updated by Polyak averaging once per cycle (:meth:`update_targets`), not
+  after every gradient step;
+- gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``).
+
+Exploration (``random_eps`` uniformly random actions, Gaussian ``noise_eps``) lives in the
+trainer, which owns the rollouts; the observation normaliser is passed to the replay buffer.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from dataclasses import dataclass
+from typing import Any, Union
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from omegaconf import DictConfig
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.buffers import DictReplayBufferSamples
+from stable_baselines3.common.utils import obs_as_tensor, polyak_update
+from stable_baselines3.her import HerReplayBuffer
+
+from octosweep.distributed import Comm, LocalComm
+from octosweep.normalizer import ObsGoalNormalizer
+
+
+@dataclass
+class UpdateStats:
+    """What one gradient step measured (actor_loss is NaN on TD3's skipped actor steps)."""
+
+    critic_loss: float
+    actor_loss: float
+    mean_q: float
+
+
+class HERMixin:
+    """The thesis's additions, mixed into an SB3 off-policy algorithm (before it in the MRO)."""
+
+    action_l2: float = 0.0
+    target_range: tuple[float, float] | None = None
+    comm: Comm = LocalComm()
+    normalizer: ObsGoalNormalizer | None = None
+
+    def configure_her(
+        self,
+        *,
+        action_l2: float,
+        target_range: tuple[float, float] | None,
+        critic_lr: float,
+        comm: Comm,
+        normalizer: ObsGoalNormalizer,
+    ) -> None:
+        self.action_l2 = action_l2
+        self.target_range = target_range
+        self.comm = comm
+        self.normalizer = normalizer
+        for group in self.critic.optimizer.param_groups:
+            group["lr"] = critic_lr
+        self.policy.set_training_mode(True)
+
+    @property
+    def networks(self) -> dict[str, th.nn.Module]:
+        """Every module whose parameters must agree across ranks."""
+        nets = {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
+        if getattr(self, "actor_target", None) is not None:
+            nets["actor_target"] = self.actor_target
+        return nets
+
+    def act(self, obs: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
+        """The policy's actions in [-1, 1] for a batch of raw observations."""
+        normed = self.normalizer.normalize_obs(obs)
+        with th.no_grad():
+            actions = self.policy._predict(obs_as_tensor(normed, self.device), deterministic=deterministic)
+        return actions.cpu().numpy()
+
+    def train_batches(self, n_batches: int, batch_size: int) -> list[UpdateStats]:
+        """``n_batches`` gradient steps on batches sampled (with HER relabelling) from replay."""
+        stats = []
+        for _ in range(n_batches):
+            batch = self.replay_buffer.sample(batch_size, env=self.normalizer)
+            stats.append(self.gradient_step(batch))
+        return stats
+
+    def _clip_target(self, target: th.Tensor) -> th.Tensor:
+        if self.target_range is None:
+            return target
+        return target.clamp(*self.target_range)
+
+    def _optimize(self, module: th.nn.Module, loss: th.Tensor) -> None:
+        module.optimizer.zero_grad()
+        loss.backward()
+        self.comm.allreduce_grads(module.parameters())
+        module.optimizer.step()
+
+    def update_targets(self) -> None:
+        """Polyak-average the target networks towards the trained ones (once per cycle)."""
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        if getattr(self, "actor_target", None) is not None:
+            polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+
+    @abstractmethod
+    def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
+        """One critic and actor update on ``batch`` (normalised observations)."""
+
+
+class _DeterministicActorStep(HERMixin):
+    """DDPG and TD3: one critic (or twin critics) step, then a (possibly delayed) actor step."""
+
+    def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
+        self._n_updates += 1
+        with th.no_grad():
+            next_actions = self.actor_target(batch.next_observations)
+            if self.target_policy_noise > 0:
+                noise = th.randn_like(next_actions) * self.target_policy_noise
+                next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1, 1)
+            next_q = th.cat(self.critic_target(batch.next_observations, next_actions), dim=1)
+            next_q = next_q.min(dim=1, keepdim=True).values
+            target = self._clip_target(batch.rewards + (1 - batch.dones) * self.gamma * next_q)
+
+        current_q = self.critic(batch.observations, batch.actions)
+        critic_loss = sum(F.mse_loss(q, target) for q in current_q)
+        self._optimize(self.critic, critic_loss)
+
+        actor_loss = float("nan")
+        if self._n_updates % self.policy_delay == 0:
+            pi = self.actor(batch.observations)
+            loss = -self.critic.q1_forward(batch.observations, pi).mean() + self.action_l2 * pi.pow(2).mean()
+            self._optimize(self.actor, loss)
+            actor_loss = loss.item()
+        return UpdateStats(critic_loss.item(), actor_loss, current_q[0].mean().item())
+
+
+class HerDDPG(_DeterministicActorStep, DDPG):
+    """The thesis's agent: DDPG + HER."""
+
+
+class HerTD3(_DeterministicActorStep, TD3):
+    """TD3 + HER under the thesis's protocol."""
+
+
+class HerSAC(HERMixin, SAC):
+    """SAC + HER under the thesis's protocol (entropy coefficient tuned automatically)."""
+
+    def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
+        self._n_updates += 1
+        actions_pi, log_prob = self.actor.action_log_prob(batch.observations)
+        log_prob = log_prob.reshape(-1, 1)
+
+        if self.ent_coef_optimizer is not None:
+            ent_coef = th.exp(self.log_ent_coef.detach())
+            ent_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            self.ent_coef_optimizer.zero_grad()
+            ent_loss.backward()
+            self.comm.allreduce_grads([self.log_ent_coef])
+            self.ent_coef_optimizer.step()
+        else:
+            ent_coef = self.ent_coef_tensor
+
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(batch.next_observations)
+            next_q = th.cat(self.critic_target(batch.next_observations, next_actions), dim=1)
+            next_q = next_q.min(dim=1, keepdim=True).values - ent_coef * next_log_prob.reshape(-1, 1)
+            target = self._clip_target(batch.rewards + (1 - batch.dones) * self.gamma * next_q)
+
+        current_q = self.critic(batch.observations, batch.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(q, target) for q in current_q)
+        self._optimize(self.critic, critic_loss)
+
+        q_pi = th.cat(self.critic(batch.observations, actions_pi), dim=1).min(dim=1, keepdim=True).values
+        actor_loss = (ent_coef * log_prob - q_pi).mean() + self.action_l2 * actions_pi.pow(2).mean()
+        self._optimize(self.actor, actor_loss)
+        return UpdateStats(critic_loss.item(), actor_loss.item(), current_q[0].mean().item())
+
+
+HerAgent = Union[HerDDPG, HerTD3, HerSAC]
+_CLASSES = {"ddpg": HerDDPG, "td3": HerTD3, "sac": HerSAC}
+
+
+def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
+    """The agent's gamma: as configured, or the thesis's 1 - 1/T."""
+    return agent_cfg.gamma if agent_cfg.gamma is not None else 1.0 - 1.0 / max_episode_steps
+
+
+def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: Comm, seed: int) -> HerAgent:
+    """Build the configured agent on ``env`` (an SB3 VecEnv of the run's task)."""
+    agent = cfg.agent
+    algo = agent.algo.value if hasattr(agent.algo, "value") else agent.algo
+    gamma = discount(agent, cfg.task.max_episode_steps)
+    kwargs: dict[str, Any] = dict(
+        policy="MultiInputPolicy",
+        env=env,
+        learning_rate=agent.actor_lr,
+        buffer_size=agent.buffer_size,
+        learning_starts=0,
+        batch_size=cfg.protocol.batch_size,
+        tau=1.0 - agent.polyak,
+        gamma=gamma,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=dict(n_sampled_goal=agent.replay_k, goal_selection_strategy="future"),
+        policy_kwargs=dict(net_arch=[agent.hidden_size] * agent.n_hidden),
+        seed=seed,
+        device="cpu",
+    )
+    if algo == "td3":
+        kwargs.update(
+            policy_delay=agent.policy_delay,
+            target_policy_noise=agent.target_policy_noise,
+            target_noise_clip=agent.target_noise_clip,
+        )
+    model = _CLASSES[algo](**kwargs)
+    model.configure_her(
+        action_l2=agent.action_l2,
+        target_range=(-1.0 / (1.0 - gamma), 0.0) if agent.clip_target else None,
+        critic_lr=agent.critic_lr,
+        comm=comm,
+        normalizer=normalizer,
+    )
+    for module in model.networks.values():
+        comm.broadcast_module(module)
+    return model

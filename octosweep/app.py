@@ -1,0 +1,167 @@
+"""One Hydra job = one training run in its run directory, resumable and skippable.
+
+``train_app`` is the task function behind ``python -m octosweep``: it validates the config,
+hands the job to ``mpiexec`` when ``mpi.ranks > 1``, skips a finished run, resumes a killed
+one from its last complete epoch, trains epoch by epoch (reporting to an Optuna trial when
+the sweeper set one), evaluates the final policy and returns the run's objective.
+"""
+
+from __future__ import annotations
+
+import logging
+import shlex
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import optuna
+import torch as th
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+from stable_baselines3.common.utils import set_random_seed
+from tqdm import tqdm
+
+from octosweep import mpi_run
+from octosweep.config import validate
+from octosweep.distributed import LocalComm, get_comm, rank_seed
+from octosweep.evaluate import write_episodes
+from octosweep.objective import objective
+from octosweep.rundir import RunDir, write_json, write_text
+from octosweep.trainer import Trainer
+from octosweep.trial import open_trial
+
+log = logging.getLogger(__name__)
+
+VERSIONED = ("octosweep", "torch", "stable_baselines3", "gymnasium", "octomap-python", "hydra-core",
+             "optuna", "numpy", "mpi4py")
+
+
+def train_app(cfg: DictConfig) -> float:
+    """Train (or skip, or resume) the run ``cfg`` describes; return its objective."""
+    validate(cfg)
+    run_dir = RunDir(HydraConfig.get().runtime.output_dir)
+    if mpi_run.maybe_relaunch(cfg):
+        return finished_objective(run_dir)
+    if run_dir.result() is not None:
+        log.info("%s is finished; skipping it", run_dir.path)
+        return finished_objective(run_dir)
+    train(cfg, run_dir)
+    return finished_objective(run_dir)
+
+
+def finished_objective(run_dir: RunDir) -> float:
+    """The objective a finished run recorded; raises ``TrialPruned`` for a pruned one."""
+    result = run_dir.result()
+    if result is None:
+        raise RuntimeError(f"{run_dir.path} has no result.json: the run did not finish")
+    if result["status"] == "pruned":
+        raise optuna.TrialPruned(f"pruned after epoch {result['epochs']}")
+    return float(result["objective"]["value"])
+
+
+def train(cfg: DictConfig, run_dir: RunDir) -> None:
+    """Train on this rank; rank 0 writes the run directory after every epoch."""
+    comm = get_comm(cfg.mpi.grad_reduce)
+    writer = comm.rank == 0
+    seed = rank_seed(cfg.seed, comm.rank)
+    th.set_num_threads(cfg.torch_threads)
+    set_random_seed(seed)
+    if writer:
+        write_text(run_dir.path / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+
+    trainer = Trainer(cfg, comm, seed)
+    state = run_dir.load_checkpoint()
+    if state is not None:
+        trainer.load_state_dict(state)
+        log.info("resuming %s after epoch %d", run_dir.path, trainer.epoch)
+    reporter = open_trial(cfg.trial) if writer else None
+    pruned = False
+    with tqdm(total=cfg.epochs, initial=trainer.epoch, desc=cfg.task.name, unit="epoch",
+              disable=not (writer and show_progress(cfg))) as bar:
+        while trainer.epoch < cfg.epochs and not pruned:
+            record = trainer.run_epoch()
+            if writer:
+                run_dir.save_epoch(trainer.records, trainer.state_dict())
+            bar.update(1)
+            bar.set_postfix(test_success=f"{record.test_success:.2f}")
+            log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
+            pruned = bool(comm.allreduce_sum(_flag(reporter is not None and _prune(reporter, record)))[0])
+
+    if writer:
+        if not pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
+            write_episodes(run_dir, trainer.agent, cfg, seed)
+        write_result(cfg, run_dir, trainer, "pruned" if pruned else "complete")
+    trainer.close()
+
+
+def _prune(reporter, record) -> bool:
+    try:
+        reporter.report(record.epoch, record.test_success)
+    except optuna.TrialPruned:
+        return True
+    return False
+
+
+def _flag(value: bool):
+    import numpy as np
+
+    return np.array([1.0 if value else 0.0])
+
+
+def show_progress(cfg: DictConfig) -> bool:
+    if cfg.progress_bar is not None:
+        return bool(cfg.progress_bar)
+    return HydraConfig.get().mode != RunMode.MULTIRUN and sys.stderr.isatty()
+
+
+def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, status: str) -> None:
+    records = trainer.records
+    value = objective(records, cfg.objective.name.value, cfg.objective.threshold)
+    write_json(run_dir.result_json, {
+        "status": status,
+        "epochs": trainer.epoch,
+        "final_test_success": records[-1].test_success if records else None,
+        "best_test_success": max((r.test_success for r in records), default=None),
+        "objective": {"name": cfg.objective.name.value, "value": value},
+        "wall_s": trainer.wall_s,
+        "env_steps": records[-1].env_steps if records else 0,
+        "updates": records[-1].updates if records else 0,
+        "seed": int(cfg.seed),
+        "command": command_line(),
+        "versions": versions(),
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    })
+
+
+def command_line() -> str:
+    """The command that reproduces this run: the app and its overrides."""
+    overrides = list(HydraConfig.get().overrides.task)
+    return " ".join(["python -m octosweep", *map(shlex.quote, overrides)])
+
+
+def versions() -> dict[str, str]:
+    found = {}
+    for name in VERSIONED:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return found
+
+
+def load_trained(run_dir: RunDir) -> tuple[DictConfig, Trainer]:
+    """The config and a trainer holding the last checkpoint of ``run_dir`` (for evaluation)."""
+    config_file = run_dir.path / "config.yaml"
+    if not config_file.exists():
+        raise FileNotFoundError(f"{config_file} not found: not a run directory")
+    from octosweep.config import Config
+
+    cfg = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(config_file))
+    state = run_dir.load_checkpoint()
+    if state is None:
+        raise FileNotFoundError(f"{run_dir.checkpoint} not found: the run has no finished epoch")
+    trainer = Trainer(cfg, LocalComm(), cfg.seed)
+    trainer.load_state_dict(state)
+    return cfg, trainer

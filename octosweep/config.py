@@ -1,0 +1,229 @@
+"""The schema of a run's configuration, and the checks Hydra's types cannot express.
+
+The dataclasses are registered with Hydra's ConfigStore as ``schema`` and named first in
+``conf/config.yaml``'s defaults, so every composed config is type checked (enums reject
+unknown reward/observation types and goal frames, naming the key). :func:`validate` adds the
+range checks and raises a one-line ``ValueError`` naming the offending key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+
+class RewardType(str, Enum):
+    sparse = "sparse"
+    dense = "dense"
+
+
+class ObservationType(str, Enum):
+    continuous = "continuous"
+    discrete = "discrete"
+
+
+class GoalFrame(str, Enum):
+    thesis = "thesis"
+    relative = "relative"
+    absolute = "absolute"
+
+
+class Backend(str, Enum):
+    compiled = "compiled"
+    octomap = "octomap"
+
+
+class Algo(str, Enum):
+    ddpg = "ddpg"
+    td3 = "td3"
+    sac = "sac"
+
+
+class ObjectiveName(str, Enum):
+    last5_mean = "last5_mean"
+    auc = "auc"
+    time_to_threshold = "time_to_threshold"
+
+
+class GradReduce(str, Enum):
+    mean = "mean"
+    sum = "sum"
+
+
+@dataclass
+class TaskConfig:
+    """Which registered environment, and what to pass it beyond the top-level types."""
+
+    name: str = MISSING
+    id: str = MISSING
+    max_episode_steps: int = MISSING
+    # 100 on tasks with random start or goal, 1 on fixed ones (SPEC section 7).
+    eval_episodes: int = 100
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class AgentConfig:
+    """An off-policy HER agent; the defaults are the thesis's (SPEC section 6)."""
+
+    name: str = MISSING
+    algo: Algo = MISSING
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    buffer_size: int = 1_000_000
+    polyak: float = 0.95
+    action_l2: float = 1.0
+    random_eps: float = 0.3
+    noise_eps: float = 0.2
+    replay_k: int = 4
+    hidden_size: int = 256
+    n_hidden: int = 3
+    # None: 1 - 1/T with T the task's max_episode_steps.
+    gamma: Optional[float] = None
+    clip_target: bool = True
+    obs_clip: float = 200.0
+    norm_eps: float = 0.01
+    norm_clip: float = 5.0
+    # TD3 only.
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2
+    target_noise_clip: float = 0.5
+
+
+@dataclass
+class ProtocolConfig:
+    """The thesis's epoch / cycle / batch protocol, per worker."""
+
+    n_cycles: int = 50
+    rollouts_per_cycle: int = 2
+    n_batches: int = 40
+    batch_size: int = 256
+    n_test_rollouts: int = 10
+
+
+@dataclass
+class ObjectiveConfig:
+    """What a run returns to a sweeper."""
+
+    name: ObjectiveName = ObjectiveName.last5_mean
+    # For time_to_threshold: the test success to reach.
+    threshold: float = 0.9
+
+
+@dataclass
+class MPIConfig:
+    ranks: int = 1
+    grad_reduce: GradReduce = GradReduce.mean
+    # Every this many updates, ranks verify their parameters are identical.
+    check_every: int = 1000
+
+
+@dataclass
+class TrialConfig:
+    """Set by the Optuna sweeper for each job; null in plain runs."""
+
+    storage: Optional[str] = None
+    study_name: Optional[str] = None
+    number: Optional[int] = None
+
+
+@dataclass
+class Config:
+    task: TaskConfig = MISSING
+    agent: AgentConfig = MISSING
+    name: str = "default"
+    seed: int = 0
+    epochs: int = 10
+    reward_type: RewardType = RewardType.sparse
+    observation_type: ObservationType = ObservationType.continuous
+    goal_frame: GoalFrame = GoalFrame.absolute
+    backend: Backend = Backend.compiled
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    mpi: MPIConfig = field(default_factory=MPIConfig)
+    trial: TrialConfig = field(default_factory=TrialConfig)
+    # Intra-op threads per process; 1 lets parallel jobs or ranks share the cores.
+    torch_threads: int = 1
+    # Evaluate the final policy and write episodes.parquet.
+    evaluate: bool = True
+    # None: a bar in single runs, none in multiruns.
+    progress_bar: Optional[bool] = None
+
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+def run_dir_name(override_dirname: str) -> str:
+    """A run directory's name from its overrides: readable while short, and hashed past 100
+    characters (file names stop at 255 bytes); the same overrides always give the same name,
+    which is what lets the same command find, skip or resume its runs."""
+    if not override_dirname:
+        return "defaults"
+    if len(override_dirname) <= 100:
+        return override_dirname
+    digest = hashlib.sha1(override_dirname.encode()).hexdigest()[:12]
+    return f"{override_dirname[:80]}...{digest}"
+
+
+def register_schema() -> None:
+    """Register the schema (ConfigStore ``schema``) and the ``run_dir_name`` resolver."""
+    ConfigStore.instance().store(name="schema", node=Config)
+    OmegaConf.register_new_resolver("run_dir_name", run_dir_name, replace=True)
+
+
+def compose(*overrides: str) -> DictConfig:
+    """The config ``python -m octosweep OVERRIDES`` would run, without running it (for tests,
+    benchmarks and notebooks). Interpolations of ``hydra.*`` keys are not available."""
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    register_schema()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+# key -> (predicate, what it must be)
+_RANGES: dict[str, tuple[Any, str]] = {
+    "epochs": (lambda v: v >= 1, ">= 1"),
+    "seed": (lambda v: v >= 0, ">= 0"),
+    "torch_threads": (lambda v: v >= 1, ">= 1"),
+    "task.max_episode_steps": (lambda v: v >= 1, ">= 1"),
+    "task.eval_episodes": (lambda v: v >= 0, ">= 0"),
+    "agent.actor_lr": (lambda v: v > 0, "> 0"),
+    "agent.critic_lr": (lambda v: v > 0, "> 0"),
+    "agent.buffer_size": (lambda v: v >= 1, ">= 1"),
+    "agent.polyak": (lambda v: 0 <= v < 1, "in [0, 1)"),
+    "agent.action_l2": (lambda v: v >= 0, ">= 0"),
+    "agent.random_eps": (lambda v: 0 <= v <= 1, "in [0, 1]"),
+    "agent.noise_eps": (lambda v: v >= 0, ">= 0"),
+    "agent.replay_k": (lambda v: v >= 0, ">= 0"),
+    "agent.hidden_size": (lambda v: v >= 1, ">= 1"),
+    "agent.n_hidden": (lambda v: v >= 1, ">= 1"),
+    "agent.gamma": (lambda v: v is None or 0 < v < 1, "in (0, 1) or null"),
+    "agent.obs_clip": (lambda v: v > 0, "> 0"),
+    "agent.norm_eps": (lambda v: v > 0, "> 0"),
+    "agent.norm_clip": (lambda v: v > 0, "> 0"),
+    "agent.policy_delay": (lambda v: v >= 1, ">= 1"),
+    "protocol.n_cycles": (lambda v: v >= 1, ">= 1"),
+    "protocol.rollouts_per_cycle": (lambda v: v >= 1, ">= 1"),
+    "protocol.n_batches": (lambda v: v >= 0, ">= 0"),
+    "protocol.batch_size": (lambda v: v >= 1, ">= 1"),
+    "protocol.n_test_rollouts": (lambda v: v >= 1, ">= 1"),
+    "objective.threshold": (lambda v: 0 <= v <= 1, "in [0, 1]"),
+    "mpi.ranks": (lambda v: v >= 1, ">= 1"),
+    "mpi.check_every": (lambda v: v >= 1, ">= 1"),
+}
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raise ``ValueError("<key> must be ..., got ...")`` for the first out-of-range value."""
+    for key, (ok, what) in _RANGES.items():
+        node, _, leaf = key.rpartition(".")
+        value = (cfg[node] if node else cfg)[leaf]
+        if not ok(value):
+            raise ValueError(f"{key} must be {what}, got {value!r}")

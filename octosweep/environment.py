@@ -1,0 +1,105 @@
+"""From a run's config to the batched environments the trainer steps.
+
+The trainer and stable-baselines3's ``HerReplayBuffer`` speak SB3's ``VecEnv`` dialect (lists
+of info dicts, ``terminal_observation``, ``TimeLimit.truncated``); the ``envs`` package
+speaks gymnasium's ``VectorEnv``. :class:`SB3VectorEnv` translates, so the one batched
+implementation in ``envs`` serves both.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from omegaconf import DictConfig, OmegaConf
+from stable_baselines3.common.vec_env import VecEnv
+
+import envs  # noqa: F401  (registers the octree/ ids)
+
+
+def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    """The keyword arguments the run's task id is made with."""
+    kwargs = OmegaConf.to_container(cfg.task.kwargs, resolve=True)
+    assert isinstance(kwargs, dict)
+    for key in ("reward_type", "observation_type", "goal_frame", "backend"):
+        value = cfg[key]
+        kwargs[key] = value.value if hasattr(value, "value") else value  # enums -> strings
+    return kwargs
+
+
+def make_vector_env(cfg: DictConfig, num_envs: int) -> "SB3VectorEnv":
+    """``num_envs`` episodes of the run's task stepped together, in SB3's VecEnv dialect."""
+    vector = gym.make_vec(
+        cfg.task.id,
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=cfg.task.max_episode_steps,
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        **env_kwargs(cfg),
+    )
+    return SB3VectorEnv(vector)
+
+
+class SB3VectorEnv(VecEnv):
+    """A gymnasium ``VectorEnv`` with SAME_STEP autoreset, seen as an SB3 ``VecEnv``."""
+
+    def __init__(self, vector: gym.vector.VectorEnv) -> None:
+        self.vector = vector
+        super().__init__(vector.num_envs, vector.single_observation_space, vector.single_action_space)
+        self._actions: np.ndarray | None = None
+
+    @property
+    def max_step_size(self) -> float:
+        return float(self.vector.unwrapped.max_step_size)
+
+    def reset(self) -> dict[str, np.ndarray]:
+        seed = self._seeds if any(s is not None for s in self._seeds) else None
+        obs, _ = self.vector.reset(seed=seed)
+        self._reset_seeds()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        assert self._actions is not None, "step_async must come first"
+        obs, rewards, terminated, truncated, infos = self.vector.step(self._actions)
+        dones = terminated | truncated
+        final_obs = infos.get("final_obs")
+        final_info = infos.get("final_info", {})
+        per_env: list[dict[str, Any]] = []
+        for i in range(self.num_envs):
+            source = final_info if dones[i] and final_info else infos
+            info = {key: source[key][i] for key in ("is_success", "collision", "distance") if key in source}
+            if dones[i]:
+                info["terminal_observation"] = final_obs[i]  # gymnasium: an object array of dicts
+                info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            per_env.append(info)
+        return obs, rewards.astype(np.float32), dones, per_env
+
+    def close(self) -> None:
+        self.vector.close()
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        return self.vector.unwrapped.compute_reward(achieved_goal, desired_goal, info)
+
+    # HerReplayBuffer computes relabelled rewards through env_method("compute_reward").
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        value = getattr(self.vector.unwrapped, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(f"{type(self).__name__} does not set attributes on its batched env")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        self._seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        return self._seeds

@@ -1,0 +1,151 @@
+"""One training run on ``mpi.ranks`` MPI ranks: ``python -m octosweep mpi.ranks=N ...``.
+
+The Hydra job started by the user (the *front*) does not train: :func:`maybe_relaunch` starts
+``mpiexec -n N python -m mpi4py -m octosweep <the same overrides>`` in the job's own run
+directory, streams the ranks' output through, and waits. The ranks are single runs of the
+same app, inside an MPI world, so they train (rank 0 writes the run directory) and the front
+then reads the finished run's result like any other.
+
+Faults end the whole job within seconds: a rank whose task raises prints
+``rank K failed: <error>`` and calls ``MPI_Abort`` (:class:`RankGuard`), and ``mpiexec``
+kills the other ranks; ``python -m mpi4py`` does the same for errors outside the task. The
+front then raises an error naming the rank. The run directory keeps its last complete epoch,
+so the same command resumes it.
+
+This module does not import torch, so the front stays light and Hydra's callback is cheap.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import shlex
+import subprocess
+import sys
+import traceback
+from collections import deque
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+from hydra_plugins.octosweep_mpi_launcher.child import app_command, callback_override, child_overrides
+
+if TYPE_CHECKING:
+    from mpi4py import MPI
+
+log = logging.getLogger(__name__)
+
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+# Extra mpiexec options (e.g. "-f hosts -ppn 8" to spread the ranks over machines).
+MPIEXEC_ARGS_ENV = "OCTOSWEEP_MPIEXEC_ARGS"
+FAILURE_LINE = re.compile(r"^rank (\d+) failed: (.*)$", re.MULTILINE)
+# The ranks print "rank K failed" last, so the end of their output is enough to find it.
+OUTPUT_TAIL_BYTES = 64 * 1024
+
+
+def world() -> "MPI.Intracomm":
+    """``MPI.COMM_WORLD``, a world of one outside mpiexec (imported late: it initialises MPI)."""
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD
+
+
+def maybe_relaunch(cfg: DictConfig) -> bool:
+    """Run this job on ``cfg.mpi.ranks`` ranks; False when this process should train itself.
+
+    True means the ranks finished the run in this job's run directory. Raises
+    ``RuntimeError`` naming the rank(s) that failed.
+    """
+    ranks = int(cfg.mpi.ranks)
+    if ranks < 1:
+        raise ValueError(f"mpi.ranks must be at least 1, got {ranks}")
+    size = world().Get_size()
+    if size > 1:  # this process is one of the ranks
+        if ranks not in (1, size):
+            raise ValueError(f"mpi.ranks={ranks} but this job was started on {size} MPI ranks")
+        return False
+    if ranks == 1:
+        return False
+    hydra = HydraConfig.get()
+    overrides = child_overrides(hydra.overrides.task, hydra.overrides.hydra, hydra.runtime.output_dir)
+    command = mpiexec_command(ranks, [*app_command(), *overrides, "hydra.output_subdir=null",
+                                      callback_override("octosweep_rank_guard", RankGuard)])
+    log.info("training on %d MPI ranks: %s", ranks, shlex.join(command))
+    run_ranks(command, ranks)
+    return True
+
+
+def mpiexec_command(ranks: int, python_args: list[str]) -> list[str]:
+    """``mpiexec -n ranks [$OCTOSWEEP_MPIEXEC_ARGS] python -m mpi4py python_args``."""
+    if not MPIEXEC.exists():
+        raise FileNotFoundError(f"{MPIEXEC} not found: install the mpich wheel into this venv")
+    extra = shlex.split(os.environ.get(MPIEXEC_ARGS_ENV, ""))
+    return [str(MPIEXEC), "-n", str(ranks), *extra, sys.executable, "-m", "mpi4py", *python_args]
+
+
+def run_ranks(command: list[str], ranks: int) -> None:
+    """Run ``command`` (an mpiexec line), passing its output through; raise if it fails."""
+    tail: deque[bytes] = deque()
+    size = 0
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE)
+    try:
+        # Raw chunks, not lines: progress bars redraw with carriage returns.
+        while chunk := os.read(proc.stderr.fileno(), 65536):
+            _stderr_write(chunk)
+            tail.append(chunk)
+            size += len(chunk)
+            while size - len(tail[0]) > OUTPUT_TAIL_BYTES:
+                size -= len(tail.popleft())
+        code = proc.wait()
+    except BaseException:
+        proc.terminate()  # mpiexec passes the signal on to every rank
+        proc.wait()
+        raise
+    if code == 0:
+        return
+    failures = FAILURE_LINE.findall(b"".join(tail).decode(errors="replace"))
+    if failures:
+        detail = "; ".join(f"rank {rank} failed: {error}" for rank, error in failures)
+    else:
+        detail = "no rank reported an error (killed, or crashed outside Python?); see the output above"
+    raise RuntimeError(f"{detail} (mpiexec -n {ranks} exited with {code})")
+
+
+def _stderr_write(chunk: bytes) -> None:
+    out = getattr(sys.stderr, "buffer", None)
+    if out is not None:
+        out.write(chunk)
+    else:  # a replaced stderr (pytest's capture) takes text
+        sys.stderr.write(chunk.decode(errors="replace"))
+    sys.stderr.flush()
+
+
+class RankGuard(Callback):
+    """Hydra callback of every rank of a relaunched job (added by :func:`maybe_relaunch`).
+
+    Hydra catches the task's exceptions, so an excepthook would never see them; this sees
+    the failed JobReturn instead, reports it and aborts the world before the other ranks
+    can block in a collective that this rank will never join.
+    """
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        if world().Get_rank() > 0:
+            # Only rank 0 writes the run directory; Hydra opened its job log on every rank.
+            root = logging.getLogger()
+            for handler in [h for h in root.handlers if isinstance(h, logging.FileHandler)]:
+                root.removeHandler(handler)
+                handler.close()
+
+    def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:
+        if job_return.status is not JobStatus.FAILED:
+            return
+        comm = world()
+        error = job_return._return_value  # the property would re-raise it
+        traceback.print_exception(error)
+        print(f"rank {comm.Get_rank()} failed: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
+        comm.Abort(1)

@@ -1,0 +1,96 @@
+"""Running mean/std normalisation of observations and goals, as OpenAI baselines' HER does.
+
+``x -> clip((clip(x, -obs_clip, obs_clip) - mean) / max(std, eps), -clip, clip)``, with one
+set of statistics for the observation and one shared by the achieved and desired goals (they
+live in the same space). Statistics are sums, so ranks combine them by adding: each rank
+keeps what it has seen since the last :meth:`sync` apart and all ranks add everybody's.
+
+It is handed to SB3's replay buffer as its ``env`` argument, which only calls
+``normalize_obs`` and ``normalize_reward``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from octosweep.distributed import Comm
+
+GOAL_KEYS = ("achieved_goal", "desired_goal")
+
+
+class RunningStats:
+    """Sum, sum of squares and count of the vectors seen, by all ranks (plus local pending)."""
+
+    def __init__(self, size: int) -> None:
+        self.total = np.zeros((2, size))  # [sum, sum of squares]
+        self.count = 0.0
+        self.pending = np.zeros((2, size))
+        self.pending_count = 0.0
+
+    def add(self, batch: np.ndarray) -> None:
+        batch = batch.reshape(-1, self.total.shape[1]).astype(np.float64)
+        self.pending[0] += batch.sum(axis=0)
+        self.pending[1] += np.square(batch).sum(axis=0)
+        self.pending_count += len(batch)
+
+    def sync(self, comm: Comm) -> None:
+        flat = np.concatenate([self.pending.ravel(), [self.pending_count]])
+        flat = comm.allreduce_sum(flat)
+        self.total += flat[:-1].reshape(self.total.shape)
+        self.count += float(flat[-1])
+        self.pending[:] = 0.0
+        self.pending_count = 0.0
+
+    def mean_std(self, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        count = max(self.count, 1.0)
+        mean = self.total[0] / count
+        var = self.total[1] / count - np.square(mean)
+        return mean, np.sqrt(np.maximum(eps**2, var))
+
+
+class ObsGoalNormalizer:
+    """Normalises SB3 Dict observations (``observation``, ``achieved_goal``, ``desired_goal``)."""
+
+    def __init__(self, obs_size: int, goal_size: int, eps: float, clip: float, obs_clip: float) -> None:
+        self.eps, self.clip, self.obs_clip = eps, clip, obs_clip
+        self.stats = {"observation": RunningStats(obs_size), "goal": RunningStats(goal_size)}
+        self._refresh()
+
+    def update(self, obs: dict[str, np.ndarray]) -> None:
+        """Record a batch of raw observations (call :meth:`sync` to make them count)."""
+        self.stats["observation"].add(self._clip_raw(obs["observation"]))
+        for key in GOAL_KEYS:
+            self.stats["goal"].add(self._clip_raw(obs[key]))
+
+    def sync(self, comm: Comm) -> None:
+        for stats in self.stats.values():
+            stats.sync(comm)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._mean_std = {name: s.mean_std(self.eps) for name, s in self.stats.items()}
+
+    def _clip_raw(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(x, -self.obs_clip, self.obs_clip)
+
+    def normalize_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out = {}
+        for key, value in obs.items():
+            mean, std = self._mean_std["observation" if key == "observation" else "goal"]
+            normed = (self._clip_raw(value) - mean) / std
+            out[key] = np.clip(normed, -self.clip, self.clip).astype(np.float32)
+        return out
+
+    def normalize_reward(self, reward: np.ndarray) -> np.ndarray:
+        return reward
+
+    def state_dict(self) -> dict[str, Any]:
+        return {name: (s.total.copy(), s.count) for name, s in self.stats.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name, (total, count) in state.items():
+            self.stats[name].total[:] = total
+            self.stats[name].count = float(count)
+        self._refresh()

@@ -1,0 +1,46 @@
+"""Shared fixtures: running the training app as a user would, on tiny configs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A run that finishes in seconds: RandomDirection, 2 cycles of 2 batches per epoch, small nets.
+TINY = [
+    "task=random_direction",
+    "protocol.n_cycles=2",
+    "protocol.n_batches=2",
+    "protocol.batch_size=16",
+    "protocol.n_test_rollouts=4",
+    "agent.hidden_size=16",
+    "agent.buffer_size=2000",
+    "task.eval_episodes=3",
+]
+
+
+def app_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    env.pop("HYDRA_FULL_ERROR", None)
+    return env
+
+
+def run_app(*overrides: str, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m octosweep OVERRIDES`` in the project root; output captured as text."""
+    proc = subprocess.run([sys.executable, "-m", "octosweep", *overrides], cwd=ROOT, env=app_env(),
+                          capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"app failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+@pytest.fixture
+def tiny() -> list[str]:
+    return list(TINY)
+

@@ -1,0 +1,63 @@
+"""A tiny Hydra app for the Optuna sweeper tests.
+
+Its objective is a cheap deterministic function of its params, reported per "epoch" to the
+trial through octosweep.trial the way the training app does it (save the epoch, then let
+optuna.TrialPruned propagate). ``record_dir`` gets one empty file per run,
+``<trial number>-<pid>``, so that tests can see which process ran which trial and when a
+trial has started.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from octosweep.trial import open_trial
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sweep_command(sweep_dir: Path, *overrides: str) -> list[str]:
+    """The command line of an Optuna sweep of this app into ``sweep_dir``."""
+    return [sys.executable, __file__, "-m", "hydra/sweeper=optuna", f"hydra.sweep.dir={sweep_dir}", *overrides]
+
+
+def sweep_env() -> dict[str, str]:
+    """Environment in which Hydra finds hydra_plugins/ and octosweep in the source tree."""
+    return {**os.environ, "PYTHONPATH": str(ROOT), "HYDRA_FULL_ERROR": "0"}
+
+
+def objective(cfg: DictConfig) -> float:
+    """Highest at x = 1, y = 0.3, from 0.1 per layer."""
+    return float(cfg.x - (cfg.y - 0.3) ** 2 + 0.1 * cfg.layers)
+
+
+@hydra.main(version_base=None, config_path="optuna_toy_conf", config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    reporter = open_trial(cfg.trial)
+    if cfg.record_dir is not None:
+        Path(cfg.record_dir).mkdir(parents=True, exist_ok=True)
+        (Path(cfg.record_dir) / f"{cfg.trial.number}-{os.getpid()}").touch()
+    if cfg.fail_above is not None and cfg.x > cfg.fail_above:
+        raise RuntimeError(f"x = {cfg.x} > fail_above = {cfg.fail_above}")
+    out = Path(HydraConfig.get().runtime.output_dir)
+    value = float("nan")
+    for epoch in range(cfg.epochs):
+        time.sleep(cfg.epoch_s)
+        # A learning curve that rises to the objective: the ranking of trials is the same
+        # at every epoch, which is what a median pruner compares.
+        value = objective(cfg) * (epoch + 1) / cfg.epochs
+        (out / "epoch.txt").write_text(f"{epoch}\n")
+        if reporter is not None:
+            reporter.report(epoch, value)
+    return None if cfg.return_none else value
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,93 @@
+"""What the thesis's agent adds to SB3, checked on real gradient steps and rollouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from conftest import TINY
+from octosweep.config import compose
+from octosweep.distributed import LocalComm
+from octosweep.trainer import Trainer
+
+
+def make_trainer(*overrides: str) -> Trainer:
+    cfg = compose(*TINY, *overrides)
+    return Trainer(cfg, LocalComm(), seed=0)
+
+
+def filled(trainer: Trainer) -> Trainer:
+    trainer.rollout(trainer.train_env, reset_seed=1, train=True)
+    trainer.normalizer.sync(trainer.comm)
+    return trainer
+
+
+def batch(trainer: Trainer, size: int = 32):
+    return trainer.agent.replay_buffer.sample(size, env=trainer.normalizer)
+
+
+def test_gamma_is_one_minus_one_over_T():
+    trainer = make_trainer()
+    assert trainer.agent.gamma == pytest.approx(1 - 1 / 2)  # RandomDirection: T = 2
+
+
+def test_critic_target_is_clipped_to_the_return_range():
+    trainer = filled(make_trainer())
+    agent = trainer.agent
+    data = batch(trainer)
+    # Rewards far above the sparse range: unclipped targets would be +10, clipped ones 0.
+    data = data._replace(rewards=th.full_like(data.rewards, 10.0), dones=th.ones_like(data.dones))
+    with th.no_grad():
+        q = agent.critic(data.observations, data.actions)[0]
+    stats = agent.gradient_step(data)
+    assert stats.critic_loss == pytest.approx(q.pow(2).mean().item(), rel=1e-5)
+
+
+def test_actor_loss_carries_the_action_l2_penalty():
+    trainer = filled(make_trainer("agent.action_l2=3.0"))
+    agent = trainer.agent
+    for group in agent.critic.optimizer.param_groups:
+        group["lr"] = 0.0  # keep the critic as it is, so the expected loss can be computed first
+    data = batch(trainer)
+    with th.no_grad():
+        pi = agent.actor(data.observations)
+        expected = -agent.critic.q1_forward(data.observations, pi).mean() + 3.0 * pi.pow(2).mean()
+    stats = agent.gradient_step(data)
+    assert stats.actor_loss == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_targets_move_once_per_cycle_by_polyak():
+    trainer = filled(make_trainer("agent.polyak=0.9"))
+    agent = trainer.agent
+    before = [p.clone() for p in agent.critic_target.parameters()]
+    agent.train_batches(3, 16)
+    assert all(th.equal(a, b) for a, b in zip(before, agent.critic_target.parameters()))
+    agent.update_targets()
+    for old, new, main in zip(before, agent.critic_target.parameters(), agent.critic.parameters()):
+        assert th.allclose(new, 0.9 * old + 0.1 * main, atol=1e-6)
+
+
+def test_exploration_mixes_noise_and_uniform_actions():
+    trainer = make_trainer("agent.random_eps=0.3", "agent.noise_eps=0.0")
+    policy = np.full((20000, 3), 0.25, dtype=np.float32)
+    explored = trainer.explore(policy)
+    replaced = ~np.isclose(explored, 0.25).all(axis=1)
+    assert replaced.mean() == pytest.approx(0.3, abs=0.02)
+    assert explored[replaced].min() >= -1 and explored[replaced].max() <= 1
+    assert abs(explored[replaced].mean()) < 0.05  # uniform on [-1, 1]
+
+    noisy = make_trainer("agent.random_eps=0.0", "agent.noise_eps=0.2").explore(policy)
+    assert (noisy - 0.25).std() == pytest.approx(0.2, abs=0.01)
+
+
+def test_normalizer_statistics_follow_the_data():
+    trainer = filled(make_trainer())
+    obs = trainer.agent.replay_buffer.observations
+    n = trainer.agent.replay_buffer.size() * trainer.train_env.num_envs
+    mean, std = trainer.normalizer.stats["goal"].mean_std(eps=0.01)
+    goals = np.concatenate([obs[k][: trainer.agent.replay_buffer.pos].reshape(-1, 3)
+                            for k in ("achieved_goal", "desired_goal")])
+    assert len(goals) == 2 * n
+    np.testing.assert_allclose(mean, goals.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(std, np.maximum(goals.std(axis=0), 0.01), rtol=1e-4, atol=1e-6)

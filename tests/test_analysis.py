@@ -1,0 +1,324 @@
+"""analysis: loading, success curves, statistics, per-step metrics and the report, on small
+run directories written here in the format of docs/CONTRACTS.md."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from analysis.curves import plot_success_curves, success_curves
+from analysis.load import AnalysisError, assign_variants, load_runs, task_family
+from analysis.metrics import METRICS, aggregate_metrics, plot_step_metrics, step_metrics
+from analysis.report import build_report, main
+from analysis.stats import iqm, stratified_bootstrap_iqm, success_table
+
+PROGRESS_COLUMNS = ["epoch", "env_steps", "updates", "train_success", "test_success", "test_mean_return",
+                    "actor_loss", "critic_loss", "mean_q", "wall_s"]
+EPISODE_COLUMNS = ["episode", "t", "x", "y", "z", "ax", "ay", "az", "goal_x", "goal_y", "goal_z",
+                   "dg_x", "dg_y", "dg_z", "collision", "distance", "success"]
+
+
+def write_run(run_dir: Path, success: list[float], *, task: str = "RandomDirection",
+              task_id: str = "octree/RandomDirectionSparseContinuous-v0", reward: str = "sparse",
+              observation: str = "continuous", seed: int = 0, status: str | None = "complete",
+              episodes: pd.DataFrame | None = None, max_step_size: float = 1.0) -> Path:
+    """A run directory as octosweep.train writes it (status None: no result.json yet)."""
+    run_dir.mkdir(parents=True)
+    (run_dir / ".hydra").mkdir()
+    config = {"name": "test", "seed": seed, "epochs": len(success), "reward_type": reward,
+              "observation_type": observation, "goal_frame": "absolute",
+              "task": {"name": task, "id": task_id, "max_episode_steps": 2, "kwargs": {}},
+              "agent": {"name": "her_ddpg", "actor_lr": 1e-3}, "trial": {"number": None}}
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    n = len(success)
+    progress = pd.DataFrame({c: np.arange(n, dtype=float) for c in PROGRESS_COLUMNS})
+    progress["epoch"] = np.arange(n)
+    progress["test_success"] = success
+    progress.to_csv(run_dir / "progress.csv", index=False)
+    if status is not None:
+        (run_dir / "result.json").write_text(json.dumps({
+            "status": status, "final_test_success": success[-1], "best_test_success": max(success),
+            "objective": {"name": "last5_mean", "value": float(np.mean(success[-5:]))}, "wall_s": 1.0,
+            "env_steps": 10, "updates": 10, "seed": seed, "command": "test", "versions": {}}))
+    if episodes is not None:
+        episodes[EPISODE_COLUMNS].to_parquet(run_dir / "episodes.parquet", index=False)
+        (run_dir / "evaluation.json").write_text(json.dumps({
+            "task_id": task_id, "env_kwargs": {"reward_type": reward, "observation_type": observation},
+            "max_episode_steps": 2, "max_step_size": max_step_size, "n_episodes": int(episodes["episode"].nunique())}))
+    return run_dir
+
+
+def episode_rows(episode: int, steps: list[tuple], goal=(2.0, 0.0, 0.0)) -> list[dict]:
+    """Rows of one episode from (position, offset, collision) triples."""
+    rows = []
+    for t, (pos, off, collision) in enumerate(steps):
+        after = np.asarray(pos) + (0 if collision else np.asarray(off))
+        dist = float(np.linalg.norm(np.asarray(goal) - after))
+        rows.append(dict(episode=episode, t=t, x=pos[0], y=pos[1], z=pos[2], ax=off[0], ay=off[1], az=off[2],
+                         goal_x=goal[0], goal_y=goal[1], goal_z=goal[2], dg_x=0.0, dg_y=0.0, dg_z=0.0,
+                         collision=collision, distance=dist, success=dist <= 0.5))
+    return rows
+
+
+# Two episodes toward (2, 0, 0), max step 1: (a) one full step then a sideways one,
+# (b) a collision, then a half step.
+EPISODES = pd.DataFrame(
+    episode_rows(0, [((0, 0, 0), (1, 0, 0), False), ((1, 0, 0), (0, 1, 0), False)])
+    + episode_rows(1, [((0, 0, 0), (-1, 0, 0), True), ((0, 0, 0), (0.5, 0, 0), False)]))
+
+# Four variants x three seeds of RandomDirection; success rises linearly at a rate per seed.
+VARIANTS = [("sparse", "continuous"), ("sparse", "discrete"), ("dense", "continuous"), ("dense", "discrete")]
+
+
+def success_of(variant: int, seed: int, epochs: int = 8) -> list[float]:
+    return [min(1.0, 0.01 * (variant + 1) * (seed + 1) * e) for e in range(epochs)]
+
+
+@pytest.fixture
+def sweep(tmp_path: Path) -> Path:
+    root = tmp_path / "sweep"
+    for v, (reward, obs) in enumerate(VARIANTS):
+        for seed in range(3):
+            write_run(root / "RandomDirection" / f"reward_type={reward},observation_type={obs},seed={seed}",
+                      success_of(v, seed), reward=reward, observation=obs, seed=seed,
+                      episodes=EPISODES if v == 0 else None)
+    write_run(root / "running", [0.0, 0.1], status=None)
+    broken = write_run(root / "broken_result", [0.0])
+    (broken / "result.json").write_text('{"status": "compl')  # half-written
+    bad_csv = write_run(root / "bad_progress", [0.0])
+    (bad_csv / "progress.csv").write_text("foo,bar\n1,2\n")
+    (root / "killed_early" / ".hydra").mkdir(parents=True)
+    return root
+
+
+def test_load_lists_and_skips_bad_runs(sweep: Path) -> None:
+    runset = load_runs([sweep])
+    assert len(runset.runs) == 12
+    skipped = dict(zip(runset.issues["run"], runset.issues["problem"]))
+    assert set(skipped) == {"running", "broken_result", "bad_progress", "killed_early"}
+    assert "no result.json" in skipped["running"] and "unreadable" in skipped["broken_result"]
+    assert "lacks epoch, test_success" in skipped["bad_progress"]
+    row = runset.runs.set_index("run").loc["RandomDirection/reward_type=dense,observation_type=discrete,seed=2"]
+    assert (row["task"], row["reward_type"], row["observation_type"], row["seed"]) == ("RandomDirection", "dense", "discrete", 2)
+    assert row["agent"] == "her_ddpg" and row["status"] == "complete" and row["task.id"].endswith("-v0")
+    assert len(runset.progress) == 12 * 8 and set(runset.progress["run"]) == set(runset.runs["run"])
+    assert len(runset.episodes) == 3 * len(EPISODES)
+    variants = assign_variants(runset.runs, config_keys=runset.config_keys)
+    assert sorted(variants["variant"].unique()) == sorted(f"{r} / {o}" for r, o in VARIANTS)
+
+
+def test_load_globs_and_several_roots(sweep: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other"
+    write_run(other, [0.5], seed=7)
+    runset = load_runs([str(sweep / "Random*"), other])
+    assert "other" in set(runset.runs["run"])  # a root that is itself a run: its name
+    assert all(r.startswith("RandomDirection/") for r in runset.runs["run"] if r != "other")
+    with pytest.raises(AnalysisError, match="no directory matches"):
+        load_runs([tmp_path / "missing"])
+    with pytest.raises(AnalysisError, match="unknown variant key"):
+        assign_variants(runset.runs, by=["no.such.key"])
+
+
+def test_task_family_strips_variant_words() -> None:
+    assert task_family("octree/RandomDirectionDenseDiscrete-v0") == "RandomDirection"
+    assert task_family("octree/WallNear-v0") == "WallNear"
+
+
+def trailing_mean(values: list[float], window: int = 5) -> np.ndarray:
+    return np.array([np.mean(values[max(0, i - window + 1):i + 1]) for i in range(len(values))])
+
+
+def test_success_curves_median_and_iqr_of_smoothed_seeds(sweep: Path) -> None:
+    runset = load_runs([sweep])
+    runs = assign_variants(runset.runs)
+    curves = success_curves(runset.progress, runs)
+    fig = plot_success_curves(curves)
+    (ax,) = fig.axes
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert labels == sorted(labels) and len(labels) == 4
+    for v, (reward, obs) in enumerate(VARIANTS):
+        smoothed = np.stack([trailing_mean(success_of(v, s)) for s in range(3)])
+        line = ax.get_lines()[labels.index(f"{reward} / {obs}")]
+        np.testing.assert_allclose(line.get_ydata(), np.median(smoothed, axis=0))
+        band = curves[(curves["variant"] == f"{reward} / {obs}")]
+        np.testing.assert_allclose(band["q25"], np.percentile(smoothed, 25, axis=0))
+        np.testing.assert_allclose(band["q75"], np.percentile(smoothed, 75, axis=0))
+    # The band drawn is the IQR: its vertices span q25..q75.
+    band_paths = ax.collections[0].get_paths()[0].vertices
+    first = curves[curves["variant"] == labels[0]]
+    assert band_paths[:, 1].min() == pytest.approx(first["q25"].min())
+    assert band_paths[:, 1].max() == pytest.approx(first["q75"].max())
+
+
+def test_iqm_and_stratified_bootstrap() -> None:
+    assert iqm(np.array([0.0, 0.1, 0.2, 0.3, 10.0])) == pytest.approx(0.2)  # mean of the middle three
+    # Resampling within strata keeps each stratum's share: pooled IQM is always 0.5 here,
+    # while resampling the pooled values would not be.
+    point, low, high = stratified_bootstrap_iqm([np.zeros(4), np.ones(4)], n_boot=500)
+    assert (point, low, high) == (0.5, 0.5, 0.5)
+    values = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    a = stratified_bootstrap_iqm([values], n_boot=500, seed=3)
+    assert a == stratified_bootstrap_iqm([values], n_boot=500, seed=3)
+    assert 0.1 <= a[1] < a[0] < a[2] <= 0.5
+
+
+def test_success_table_against_hand_computed(sweep: Path) -> None:
+    runs = assign_variants(load_runs([sweep]).runs)
+    table = success_table(runs, n_boot=200).set_index("variant")
+    for v, (reward, obs) in enumerate(VARIANTS):
+        finals = np.array([success_of(v, s)[-1] for s in range(3)])
+        row = table.loc[f"{reward} / {obs}"]
+        assert row["n"] == 3 and row["median"] == pytest.approx(np.median(finals))
+        assert row["q25"] == pytest.approx(np.percentile(finals, 25))
+        assert row["iqm_low"] <= row["iqm"] <= row["iqm_high"]
+        assert row["thesis"].startswith("< 20 %")
+        assert row["beats_thesis"] == (np.median(finals) > 0.2)
+
+
+def test_step_metrics_by_hand() -> None:
+    frame = step_metrics(EPISODES.assign(run="r"), 1.0).set_index(["episode", "t"])
+    # ep 0: full step to the goal direction, then sideways at (1,0,0) with offset (1,0,0) to go
+    np.testing.assert_allclose(frame.loc[(0, 0), ["cosine", "magnitude"]].to_numpy(float), [1.0, 1.0])
+    np.testing.assert_allclose(frame.loc[(0, 1), ["cosine", "magnitude"]].to_numpy(float), [0.0, 1.0])
+    # ep 1: a backward try (cos -1), then a half step (offset (2,0,0) clipped to (1,0,0))
+    np.testing.assert_allclose(frame.loc[(1, 0), ["cosine", "magnitude"]].to_numpy(float), [-1.0, 1.0])
+    np.testing.assert_allclose(frame.loc[(1, 1), ["cosine", "magnitude"]].to_numpy(float), [1.0, 0.5])
+    assert list(frame["collisions"]) == [0, 0, 1, 1]
+    agg = aggregate_metrics(frame.reset_index().assign(variant="v"))
+    fig = plot_step_metrics(agg, "test")
+    lines = {metric: ax.get_lines()[0].get_ydata() for metric, ax in zip(METRICS, fig.axes)}
+    np.testing.assert_allclose(lines["cosine"], [0.0, 0.5])  # medians of (1, -1) and (0, 1)
+    np.testing.assert_allclose(lines["magnitude"], [1.0, 0.75])
+    np.testing.assert_allclose(lines["collisions"], [0.5, 0.5])
+    np.testing.assert_allclose(lines["distance"], [np.median([1.0, 2.0]), np.median([np.sqrt(2), 1.5])])
+
+
+def write_study_files(sweep: Path) -> None:
+    from analysis.figures import plt  # on the Agg backend
+
+    (sweep / "study").mkdir()
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0, 1], [1, 0])
+    fig.savefig(sweep / "study" / "optimization_history.png")
+    plt.close(fig)
+    (sweep / "optimization_results.yaml").write_text("name: optuna\nbest_params:\n  agent.actor_lr: 0.001\nbest_value: 0.5\n")
+
+
+def test_report_has_every_section(sweep: Path, tmp_path: Path) -> None:
+    write_study_files(sweep)
+    index = build_report([sweep], tmp_path / "report", n_boot=100, maps=False)
+    page = index.read_text()
+    for name in ("runs", "issues", "configs", "success"):
+        assert f'data-table="{name}"' in page
+    for title in ("Success rate during training", "Evaluation metrics per time step", "Optuna study"):
+        assert title in page
+    assert "best_params" in page and "broken_result" in page
+    images = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,', page)
+    assert len(images) == 3  # curves, metrics of the one task, the study's PNG
+    configs = read_table(page, "configs")
+    assert list(configs.columns) == ["run", "observation_type", "reward_type", "seed"]  # the differing keys
+    assert len(configs) == 12 and len(read_table(page, "success")) == 4
+
+
+class _TableParser(HTMLParser):
+    """Cells of the report's tables, per data-table name (pandas.read_html needs lxml)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tables: dict[str, list[list[str]]] = {}
+        self._current: list[list[str]] | None = None
+        self._cell: list[str] | None = None
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        if tag == "table":
+            self._current = self.tables.setdefault(dict(attrs).get("data-table", ""), [])
+        elif tag == "tr" and self._current is not None:
+            self._current.append([])
+        elif tag in ("td", "th"):
+            self._cell = []
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag in ("td", "th") and self._cell is not None and self._current is not None:
+            self._current[-1].append("".join(self._cell).strip())
+            self._cell = None
+        elif tag == "table":
+            self._current = None
+
+    def handle_data(self, data: str) -> None:
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def read_table(page: str, name: str) -> pd.DataFrame:
+    parser = _TableParser()
+    parser.feed(page)
+    header, *rows = parser.tables[name]
+    return pd.DataFrame(rows, columns=header)
+
+
+def test_report_map_sections_with_the_envs_package(sweep: Path, tmp_path: Path) -> None:
+    pytest.importorskip("envs", reason="the envs package is not importable yet")
+    page = build_report([sweep], tmp_path / "report", n_boot=100, maps=True).read_text()
+    octree = page[page.index("<h2>Octree trajectory plots"):page.index("<h2>Planner reference")]
+    assert octree.count("<img") == 1  # the one variant with episodes, its first episode
+    spl = read_table(page, "spl").iloc[0]
+    # No episode succeeds, so SPL is 0; the empty box is solvable from anywhere.
+    assert (spl["episodes"], spl["success"], spl["spl"], spl["planner_success"]) == ("6", "0", "0", "1")
+    # The planner's straight line (0,0,0) -> (2,0,0) less the 0.5 m threshold.
+    assert float(spl["median_reference_length"]) == pytest.approx(1.5)
+
+
+def test_cli_help_and_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0 and "--out" in capsys.readouterr().out
+    assert main([str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no directory matches") and err.count("\n") == 1
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
+    assert "no run directories" in capsys.readouterr().err
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is not installed (.ci/run installs it)")
+def test_report_renders_in_headless_chromium(sweep: Path, tmp_path: Path) -> None:
+    write_study_files(sweep)
+    try:
+        import envs  # noqa: F401
+    except ImportError:
+        maps = False  # the octree and planner sections need the envs package
+    else:
+        maps = True
+    index = build_report([sweep], tmp_path / "report", n_boot=100, maps=maps)
+    n_images = index.read_text().count("<img ")
+    # A copy with a script that records every image's decoded width and the table count.
+    probe = index.with_name("probe.html")
+    probe.write_text(index.read_text().replace("</body>", (
+        "<script>window.addEventListener('load', () => { const out = document.createElement('pre');"
+        " out.id = 'probe'; out.textContent = JSON.stringify({widths: [...document.images].map(i => i.naturalWidth),"
+        " tables: [...document.querySelectorAll('table[data-table]')].map(t => t.dataset.table)});"
+        " document.body.appendChild(out); });</script></body>")))
+    profile = tmp_path / "chromium-profile"
+    result = subprocess.run(
+        [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         f"--user-data-dir={profile}", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()],
+        capture_output=True, text=True, timeout=60)
+    shutil.rmtree(profile, ignore_errors=True)
+    match = re.search(r'<pre id="probe">(.*?)</pre>', result.stdout)
+    assert match, f"no probe output; chromium stderr: {result.stderr[-500:]}"
+    probe_data = json.loads(match.group(1).replace("&quot;", '"'))
+    assert len(probe_data["widths"]) == n_images >= 3 + maps and all(w > 0 for w in probe_data["widths"])
+    assert {"runs", "issues", "configs", "success"} | ({"spl"} if maps else set()) <= set(probe_data["tables"])

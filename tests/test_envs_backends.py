@@ -1,0 +1,94 @@
+"""The compiled backend answers exactly what OctoMap's search(point, depth) returns."""
+
+import numpy as np
+import octomap
+import pytest
+
+import envs
+from envs.query import make_backend
+from envs.world import OctreeWorld
+
+ROOM = {"type": "room", "resolution": 1.0, "size": [20.0, 10.0, 10.0], "origin": [0.0, 0.0, 0.0],
+        "wall_range": [[-1.0, -4.0, -4.0], [1.0, 4.0, 4.0]]}
+SMALL_ROOM = {"type": "room", "resolution": 1.0, "size": [5.0, 5.0, 5.0], "origin": [0.0, 0.0, 0.0]}
+
+
+def _reference(tree, points, depth):
+    """Straight from OctoMap: (log-odds, probability) of search(point, depth), NaN for none."""
+    logodds, prob = np.full(len(points), np.nan), np.full(len(points), np.nan)
+    for i, p in enumerate(points):
+        node = tree.search(p, depth)
+        try:
+            logodds[i], prob[i] = node.getLogOdds(), node.getOccupancy()
+        except octomap.NullPointerException:
+            pass
+    return logodds, prob
+
+
+def _probe_points(tree, rng, n):
+    """Random points in and around the map, near leaves of every size, and far outside."""
+    low, high = np.array(tree.getMetricMin()), np.array(tree.getMetricMax())
+    span = high - low
+    leaves = [(it.getCoordinate(), it.getSize()) for it in tree.begin_leafs()]
+    picks = rng.choice(len(leaves), size=n, replace=len(leaves) < n)
+    near = np.array([leaves[i][0] + rng.uniform(-0.75, 0.75, 3) * leaves[i][1] for i in picks])
+    # The largest (pruned) leaves, so that coarse ancestors are exercised too.
+    sizes = np.array([s for _, s in leaves])
+    big = [leaves[i] for i in np.argsort(sizes)[-50:]]
+    pruned = np.array([c + rng.uniform(-0.5, 0.5, 3) * s for c, s in big for _ in range(4)])
+    around = rng.uniform(low - 0.3 * span, high + 0.3 * span, (n, 3))
+    far = np.array([[1e6, 0, 0], [0, -1e6, 0], [0, 0, 3000.0], [-2700.0, 5, 5], [np.float64(32768 * tree.getResolution()), 0, 0]])
+    return np.concatenate([near, pruned, around, far])
+
+
+@pytest.mark.parametrize("spec, depths, n", [
+    (SMALL_ROOM, [16, 15], 2000),
+    (ROOM, [16, 15, 14, 13], 3000),
+    ("geb079.bt", [16, 14, 13, 12, 11, 10], 3000),
+])
+def test_logodds_match_octomap_at_every_depth(spec, depths, n):
+    tree = envs.resolve_map(spec)
+    rng = np.random.default_rng(1)
+    points = _probe_points(tree, rng, n)
+    compiled = make_backend("compiled", tree, depths)
+    octo = make_backend("octomap", tree, depths)
+    for depth in depths:
+        want, _ = _reference(tree, points, depth)
+        for backend in (compiled, octo):
+            got = backend.logodds(points, depth).astype(np.float64)
+            assert np.array_equal(got, want, equal_nan=True), f"depth {depth}"
+        assert np.isnan(want).any() and (~np.isnan(want)).any()  # both cases really occur
+
+
+def test_pruned_ancestor_is_returned_at_finer_depth():
+    tree = envs.resolve_map("geb079.bt")
+    compiled = make_backend("compiled", tree, [16])
+    depth, centre, value = min((it.getDepth(), tuple(it.getCoordinate()), it.getValue()) for it in tree.begin_leafs())
+    assert depth < 16
+    assert compiled.logodds(np.array([centre]), 16)[0] == np.float32(value)
+
+
+@pytest.mark.parametrize("spec, depth, visual_range", [(ROOM, 16, 3), ("geb079.bt", 14, 5)])
+def test_observations_and_collisions_match(spec, depth, visual_range):
+    tree = envs.resolve_map(spec)
+    worlds = [OctreeWorld(tree, depth, visual_range, b) for b in ("compiled", "octomap")]
+    rng = np.random.default_rng(2)
+    low, high = worlds[0].bounds
+    positions = rng.uniform(low, high, (300, 3))
+    ends = positions + rng.uniform(-3, 3, (300, 3))
+    for kind in ("continuous", "discrete"):
+        a, b = (w.observe(positions, kind) for w in worlds)
+        assert np.array_equal(a, b)
+    a, b = (w.collides(positions, ends) for w in worlds)
+    assert np.array_equal(a, b) and a.any() and not a.all()
+    # The octomap backend's continuous value is the node's own getOccupancy().
+    _, prob = _reference(tree, positions + worlds[0].offsets[0], depth)
+    assert np.array_equal(worlds[0].observe(positions, "continuous")[:, 0], np.where(np.isnan(prob), 1.0, prob).astype(np.float32))
+
+
+def test_compiled_memory_is_bounded_on_geb079():
+    tree = envs.resolve_map("geb079.bt")
+    backend = make_backend("compiled", tree, [16])
+    # A dense float32 grid over the bounding box would take 4 bytes per finest voxel.
+    dense = np.prod((np.array(tree.getMetricMax()) - np.array(tree.getMetricMin())) / tree.getResolution()) * 4
+    assert backend.nbytes < dense

@@ -1,0 +1,114 @@
+"""Generated rooms, map files and maps built from point clouds (numpy, PLY, PCD)."""
+
+import numpy as np
+import octomap
+import pytest
+
+import envs
+from envs.world import OctreeWorld
+
+ROOM = {"type": "room", "resolution": 1.0, "size": [20.0, 10.0, 10.0], "origin": [0.0, 0.0, 0.0]}
+
+
+def _state(tree, point):
+    node = tree.search(np.asarray(point, dtype=float))
+    try:
+        return "occupied" if tree.isNodeOccupied(node) else "free"
+    except octomap.NullPointerException:
+        return "unknown"
+
+
+def test_room_inside_free_walls_occupied_outside_unknown():
+    tree = envs.resolve_map(ROOM)
+    inside = np.stack(np.meshgrid(np.arange(-9.5, 10), np.arange(-4.5, 5), np.arange(-4.5, 5), indexing="ij"), -1)
+    assert {_state(tree, p) for p in inside.reshape(-1, 3)} == {"free"}
+    assert _state(tree, [10.5, 0.5, 0.5]) == "occupied" and _state(tree, [0.5, -5.5, 0.5]) == "occupied"
+    assert _state(tree, [11.5, 0.5, 0.5]) == "unknown"
+    assert envs.resolve_map(ROOM) is tree  # cached per parameters
+
+
+def test_wall_task_adds_occupied_block():
+    tree = envs.resolve_map({**ROOM, "wall_range": [[-1.0, -4.0, -4.0], [1.0, 4.0, 4.0]]})
+    assert _state(tree, [0.5, 3.5, -3.5]) == "occupied" and _state(tree, [-0.5, 0.5, 0.5]) == "occupied"
+    assert _state(tree, [0.5, 4.5, 0.5]) == "free" and _state(tree, [1.5, 0.5, 0.5]) == "free"
+
+
+def test_ot_and_bt_files_load(tmp_path):
+    tree = envs.resolve_map(ROOM)
+    assert tree.write(str(tmp_path / "room.ot").encode())
+    assert tree.writeBinary(str(tmp_path / "room.bt").encode())
+    for name in ("room.ot", "room.bt"):
+        loaded = envs.load_tree(tmp_path / name)
+        assert loaded.getNumLeafNodes() > 0 and _state(loaded, [0.5, 0.5, 0.5]) == "free"
+    with pytest.raises(ValueError, match="map"):
+        envs.load_tree(tmp_path / "missing.bt")
+
+
+def _scan():
+    """A sensor at the origin looking at a plane at x = 3.05 (a wall), on 0.1 m voxel centres."""
+    y, z = np.meshgrid(np.arange(-0.95, 1, 0.1), np.arange(-0.95, 1, 0.1))
+    return np.stack([np.full(y.size, 3.05), y.ravel(), z.ravel()], -1)
+
+
+def _write_ply(path, points, binary):
+    header = f"ply\nformat {'binary_little_endian' if binary else 'ascii'} 1.0\ncomment test\nelement vertex {len(points)}\n" \
+             "property float x\nproperty float y\nproperty float z\nproperty uchar red\nend_header\n"
+    with open(path, "wb") as f:
+        f.write(header.encode())
+        if binary:
+            table = np.zeros(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")])
+            table["x"], table["y"], table["z"] = points.T
+            f.write(table.tobytes())
+        else:
+            f.write("".join(f"{x} {y} {z} 7\n" for x, y, z in points).encode())
+
+
+def _write_pcd(path, points, binary):
+    header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+              f"WIDTH {len(points)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(points)}\nDATA {'binary' if binary else 'ascii'}\n")
+    with open(path, "wb") as f:
+        f.write(header.encode())
+        data = np.concatenate([points, np.ones((len(points), 1))], 1).astype("<f4")
+        f.write(data.tobytes() if binary else "".join(" ".join(map(str, row)) + "\n" for row in data).encode())
+
+
+@pytest.mark.parametrize("suffix, writer", [(".ply", _write_ply), (".pcd", _write_pcd)])
+@pytest.mark.parametrize("binary", [False, True])
+def test_point_cloud_files_round_trip(tmp_path, suffix, writer, binary):
+    points = _scan()
+    path = tmp_path / f"scan{suffix}"
+    writer(path, points, binary)
+    np.testing.assert_allclose(envs.read_point_cloud(path), points, rtol=0, atol=1e-6)
+    from_file = envs.resolve_map({"type": "points", "resolution": 0.1, "clouds": [str(path)], "origins": [[0, 0, 0]]})
+    from_array = envs.tree_from_point_clouds([points.astype(np.float32)], [[0, 0, 0]], 0.1)
+    assert from_file.getNumLeafNodes() == from_array.getNumLeafNodes()
+    assert _state(from_file, points[45]) == "occupied" and _state(from_file, [1.55, 0.05, 0.05]) == "free"
+    assert _state(from_file, [4.05, 0.05, 0.05]) == "unknown"
+
+
+def test_env_on_point_cloud_map():
+    points = _scan()
+    env = envs.OctreeEnv(map={"type": "points", "resolution": 0.1, "clouds": [points], "origins": [[0, 0, 0]]},
+                         start_range=[0.55, 0.05, 0.05], goal_range=[2.05, 0.05, 0.05], visual_range=1)
+    env.reset(seed=0)
+    assert env.collides(env.position, [3.55, 0.05, 0.05])  # through the scanned wall
+    assert not env.collides(env.position, env.goal)
+
+
+def test_point_cloud_errors(tmp_path):
+    with pytest.raises(ValueError, match="empty"):
+        envs.tree_from_point_clouds([np.zeros((0, 3))], [[0, 0, 0]], 0.1)
+    with pytest.raises(ValueError, match="origins"):
+        envs.tree_from_point_clouds([_scan()], [], 0.1)
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n1\n")
+    with pytest.raises(ValueError, match="point cloud file"):
+        envs.read_point_cloud(bad)
+    with pytest.raises(ValueError, match="point cloud file"):
+        envs.read_point_cloud(tmp_path / "missing.pcd")
+
+
+def test_depth_changes_voxel_size():
+    tree = envs.resolve_map("geb079.bt")
+    assert OctreeWorld(tree, 14, 1, "compiled").voxel_size == pytest.approx(0.32)
+    assert OctreeWorld(tree, None, 1, "compiled").voxel_size == pytest.approx(0.08)

@@ -1,0 +1,30 @@
+"""Learning checks with generous budgets (``make test-slow``): the HER-consistent goal frame
+solves RandomDirection, the thesis's frozen frame does not."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import run_app
+
+pytestmark = pytest.mark.slow
+
+BUDGET = ["task=random_direction", "epochs=8", "protocol.n_cycles=50", "protocol.n_test_rollouts=20",
+          "task.eval_episodes=100"]
+
+
+@pytest.mark.parametrize("agent", ["her_ddpg", "her_td3"])
+def test_absolute_frame_solves_random_direction(tmp_path, agent):
+    run_app(*BUDGET, f"agent={agent}", "goal_frame=absolute", f"hydra.run.dir={tmp_path}", timeout=3000)
+    evaluation = json.loads((tmp_path / "evaluation.json").read_text())
+    assert evaluation["n_episodes"] == 100
+    assert evaluation["success_rate"] >= 0.9
+
+
+def test_thesis_frame_reproduces_the_failure(tmp_path):
+    run_app(*BUDGET, "goal_frame=thesis", f"hydra.run.dir={tmp_path}", timeout=3000)
+    evaluation = json.loads((tmp_path / "evaluation.json").read_text())
+    # SPEC section 8: every RandomDirection variant stays below 20 % in the thesis.
+    assert evaluation["success_rate"] < 0.5

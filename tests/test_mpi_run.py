@@ -1,0 +1,121 @@
+"""``mpi.ranks=N`` relaunch and its fault handling, and the ``hydra/launcher=mpi`` plugin.
+
+They run a small Hydra app (tests/mpi_workers/toy_app.py) that uses octosweep's relaunch, so
+each test costs a few process starts rather than a training run.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+from hydra.core.utils import JobReturn, JobStatus
+
+from hydra_plugins.octosweep_mpi_launcher.child import RETURN_FILE, child_overrides, is_parent_only
+from mpi_workers.launch import ROOT, TIMEOUT_S, child_env
+
+TOY_APP = ROOT / "tests" / "mpi_workers" / "toy_app.py"
+
+
+def toy(*overrides: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TOY_APP), *overrides], cwd=cwd, env=child_env(),
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+
+
+def test_relaunch_trains_on_two_ranks_in_one_run_dir(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run,with=odd chars"
+    proc = toy("mpi.ranks=2", "x=5", f"hydra.run.dir='{run_dir}'", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((run_dir / "toy_result.json").read_text()) == {"value": 10.0, "size": 2}
+    # The front wrote .hydra/ once; the ranks were told not to write their own.
+    assert (run_dir / ".hydra" / "overrides.yaml").read_text().split() == ["-", "mpi.ranks=2", "-", "x=5"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [run_dir.name]
+
+
+def test_a_raising_rank_ends_the_job_and_is_named(tmp_path: Path) -> None:
+    # Rank 0 waits in a collective that rank 1 never joins: only the abort ends it, so the
+    # subprocess timeout (a hang) is the failure signal.
+    proc = toy("mpi.ranks=2", "fail_rank=1", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "RuntimeError: rank 1 failed: ValueError: toy failure on rank 1" in proc.stderr
+
+
+def test_a_killed_rank_ends_the_job(tmp_path: Path) -> None:
+    proc = toy("mpi.ranks=2", "kill_rank=0", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
+    assert proc.returncode != 0
+    assert "no rank reported an error" in proc.stderr
+
+
+def test_rank_count_contradicting_mpiexec_is_an_error(tmp_path: Path) -> None:
+    from mpi_workers.launch import mpirun
+
+    proc = mpirun([str(TOY_APP), "mpi.ranks=3", f"hydra.run.dir={tmp_path}"])
+    assert proc.returncode != 0
+    assert "mpi.ranks=3 but this job was started on 2 MPI ranks" in proc.stderr
+
+
+def test_child_overrides_drop_the_parents_hydra_settings() -> None:
+    hydra = ["hydra.mode=MULTIRUN", "hydra/launcher=mpi", "hydra.launcher.max_parallel=2",
+             "hydra.sweep.dir=x", "hydra.job.chdir=true", "+hydra.job.env_set.A=1"]
+    assert [o for o in hydra if not is_parent_only(o)] == ["hydra.job.chdir=true", "+hydra.job.env_set.A=1"]
+    assert child_overrides(["seed=1"], hydra, "/r")[-1] == "hydra.run.dir='/r'"
+
+
+def job_returns(sweep_dir: Path) -> dict[str, JobReturn]:
+    """Each job's JobReturn as its child process left it, keyed by the job's overrides."""
+    found = {}
+    for path in sweep_dir.glob(f"*/{RETURN_FILE}"):
+        with path.open("rb") as f:
+            ret = pickle.load(f)
+        found[" ".join(ret.overrides)] = ret
+    return found
+
+
+def multirun(tmp_path: Path, *overrides: str) -> tuple[subprocess.CompletedProcess, dict[str, JobReturn]]:
+    sweep_dir = tmp_path / "sweep"
+    proc = toy("-m", "hydra/launcher=mpi", f"hydra.sweep.dir={sweep_dir}", "hydra.sweep.subdir=${hydra.job.num}",
+               *overrides, cwd=tmp_path)
+    return proc, job_returns(sweep_dir)
+
+
+def test_multirun_with_a_failing_job_finishes_the_others(tmp_path: Path) -> None:
+    proc, returns = multirun(tmp_path, "hydra.launcher.max_parallel=3", "x=1,2,3")
+    # Hydra's basic sweeper re-raises the failed job's error once the batch is done.
+    assert proc.returncode != 0
+    assert "job x=2 fails" in proc.stderr
+    assert sorted(returns) == ["x=1", "x=2", "x=3"]
+    assert (returns["x=1"].status, returns["x=1"].return_value) == (JobStatus.COMPLETED, 1.0)
+    assert returns["x=2"].status is JobStatus.FAILED
+    assert isinstance(returns["x=2"]._return_value, ValueError)
+    # What the Optuna sweeper maps to PRUNED crosses the process boundary as itself.
+    assert returns["x=3"].status is JobStatus.FAILED
+    assert isinstance(returns["x=3"]._return_value, optuna.TrialPruned)
+
+
+def test_multirun_on_two_ranks_per_job(tmp_path: Path) -> None:
+    # A rank's fault fails its job only; the job after it still runs.
+    proc, returns = multirun(tmp_path, "hydra.launcher.ranks=2", "x=4", "fail_rank=1,null")
+    assert sorted(returns) == ["x=4 fail_rank=1 mpi.ranks=2", "x=4 fail_rank=null mpi.ranks=2"]
+    ok, failed = returns["x=4 fail_rank=null mpi.ranks=2"], returns["x=4 fail_rank=1 mpi.ranks=2"]
+    assert (ok.status, ok.return_value) == (JobStatus.COMPLETED, 8.0)
+    assert failed.status is JobStatus.FAILED
+    assert "rank 1 failed: ValueError: toy failure on rank 1" in str(failed._return_value)
+    assert proc.returncode != 0
+
+
+def test_jobs_sharing_a_run_dir_are_refused(tmp_path: Path) -> None:
+    proc, returns = multirun(tmp_path, "hydra.sweep.subdir=same", "x=1,4")
+    assert proc.returncode != 0 and not returns
+    assert "jobs #0 and #1 would share the run directory" in proc.stderr
+
+
+def test_launcher_settings_are_checked() -> None:
+    from hydra_plugins.octosweep_mpi_launcher.launcher import MpiLauncher
+
+    with pytest.raises(ValueError, match="max_parallel"):
+        MpiLauncher(max_parallel=0)

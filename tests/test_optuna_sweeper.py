@@ -1,0 +1,227 @@
+"""The Optuna sweeper (hydra_plugins/octosweep_optuna_sweeper) and octosweep.trial.
+
+End-to-end tests run tests/optuna_toy_app.py as a Hydra multirun in a subprocess, each
+with its own SQLite study in tmp_path, and check the study in storage afterwards.
+"""
+import json
+import signal
+import statistics
+import subprocess
+import time
+from pathlib import Path
+from wsgiref.util import setup_testing_defaults
+
+import optuna
+import pandas as pd
+import pytest
+import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.errors import HydraException
+from omegaconf import OmegaConf
+from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+from hydra_plugins.octosweep_optuna_sweeper.optuna_sweeper import counted, trial_outcome
+from hydra_plugins.octosweep_optuna_sweeper.sampler import TrialSeededRandomSampler
+from hydra_plugins.octosweep_optuna_sweeper.search_space import format_value, parse_search_space
+from optuna_toy_app import objective, sweep_command, sweep_env
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def run_sweep(sweep_dir: Path, *overrides: str, check: bool = True, timeout: float = 90) -> subprocess.CompletedProcess:
+    proc = subprocess.run(sweep_command(sweep_dir, *overrides), env=sweep_env(), capture_output=True,
+                          text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def load(sweep_dir: Path) -> optuna.Study:
+    return optuna.load_study(study_name="octosweep", storage=f"sqlite:///{sweep_dir / 'optuna.db'}")
+
+
+def toy_value(params: dict) -> float:
+    """The toy objective of a trial's params on top of the toy's defaults."""
+    cfg = OmegaConf.merge(OmegaConf.load(Path(__file__).parent / "optuna_toy_conf" / "config.yaml"), params)
+    return objective(cfg)
+
+
+# --- search space ---------------------------------------------------------------------
+
+
+def test_search_space_maps_hydra_grammar_to_optuna():
+    params = {
+        "lr": "tag(log, interval(1e-4, 1e-2))",
+        "polyak": "interval(0.9, 0.99)",
+        "n_hidden": "range(1, 4)",
+        "batch": "range(64, 513, 64)",
+        "gamma": "choice(0.9, 0.95, 0.98)",
+        "agent": {"name": "her_ddpg,her_td3"},  # nested, as a command line override makes it
+        "epochs": 3,
+    }
+    space = parse_search_space(OverridesParser.create(), params, ["+extra=interval(0, 1)", "seed=7"])
+    assert space.distributions == {
+        "lr": FloatDistribution(1e-4, 1e-2, log=True),
+        "polyak": FloatDistribution(0.9, 0.99),
+        "n_hidden": IntDistribution(1, 3),  # Hydra's range excludes its stop
+        "batch": IntDistribution(64, 512, step=64),
+        "gamma": CategoricalDistribution([0.9, 0.95, 0.98]),
+        "agent.name": CategoricalDistribution(["her_ddpg", "her_td3"]),
+        "extra": FloatDistribution(0.0, 1.0),
+    }
+    assert space.fixed == ["epochs=3", "seed=7"]
+    overrides = space.job_overrides({"lr": 1e-3, "polyak": 0.95, "n_hidden": 2, "batch": 128, "gamma": 0.9,
+                                     "agent.name": "her_td3", "extra": 0.5})
+    assert overrides[-2:] == ["agent.name=her_td3", "+extra=0.5"]
+
+
+@pytest.mark.parametrize("bad", ["tag(log, choice(1, 2))", "tag(shuffle, interval(0, 1))", "range(5, 5)"])
+def test_search_space_rejects_what_optuna_cannot_sample(bad):
+    with pytest.raises(HydraException):
+        parse_search_space(OverridesParser.create(), {"a": bad}, [])
+
+
+@pytest.mark.parametrize("value", [None, True, 3, 1e-5, 0.1, "adam", "null", "a b,c", "it's", "1e-3",
+                                   "postgresql+psycopg2://u:p@host:5432/db?x=1"])
+def test_format_value_parses_back_to_the_value(value):
+    parsed = OverridesParser.create().parse_override(f"k={format_value(value)}").value()
+    assert parsed == value and type(parsed) is type(value)
+
+
+# --- job results ----------------------------------------------------------------------
+
+
+def job(status: JobStatus, value) -> JobReturn:
+    ret = JobReturn()
+    ret.status, ret._return_value = status, value
+    return ret
+
+
+@pytest.mark.parametrize("ret, state, value", [
+    (job(JobStatus.COMPLETED, 0.25), TrialState.COMPLETE, 0.25),
+    (job(JobStatus.COMPLETED, None), TrialState.FAIL, None),
+    (job(JobStatus.COMPLETED, float("nan")), TrialState.FAIL, None),
+    (job(JobStatus.FAILED, optuna.TrialPruned("epoch 2")), TrialState.PRUNED, None),
+    (job(JobStatus.FAILED, RuntimeError("boom")), TrialState.FAIL, None),
+])
+def test_trial_outcome(ret, state, value):
+    assert trial_outcome(ret)[:2] == (state, value)
+
+
+def test_random_sampler_draws_depend_on_trial_number_only():
+    def draws(n_trials: int) -> list:
+        study = optuna.create_study(sampler=TrialSeededRandomSampler(seed=3))
+        study.optimize(lambda t: t.suggest_float("x", 0, 1) + t.suggest_int("n", 0, 100), n_trials=n_trials)
+        return [t.params for t in study.trials]
+
+    first, again = draws(3), draws(5)
+    assert again[:3] == first  # a resumed or second process does not replay trial 0's draws...
+    assert len({p["x"] for p in again}) == 5  # ...and the trials differ from each other
+
+
+# --- end to end -----------------------------------------------------------------------
+
+
+def test_random_search_end_to_end(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    run_sweep(sweep_dir, "hydra.sweeper.n_trials=4", "hydra.sweeper.n_jobs=2", "hydra.sweeper.pruner.name=none",
+              "+hydra.sweeper.params.x='interval(0, 1)'", "layers=range(1,4)", "y=choice(0.1,0.3)", "epochs=2")
+    study = load(sweep_dir)
+    trials = study.trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 4
+    assert len({t.params["x"] for t in trials}) == 4
+    for t in trials:
+        # The job saw the sampled params: its return value is the toy objective of them.
+        assert t.value == pytest.approx(toy_value(t.params))
+        assert sorted(t.intermediate_values) == [0, 1]
+        assert (sweep_dir / str(t.number) / "epoch.txt").read_text() == "1\n"
+
+    results = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
+    assert results["best"]["value"] == max(t.value for t in trials)
+    assert results["best"]["params"] == study.best_params
+    assert results["trials"]["complete"] == 4
+    table = pd.read_csv(sweep_dir / "trials.csv")
+    assert list(table["number"]) == [0, 1, 2, 3] and set(table["state"]) == {"COMPLETE"}
+    for name in ("optimization_history", "param_importances", "parallel_coordinate"):
+        assert (sweep_dir / "study" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # optuna-dashboard's own WSGI app serves the study from this storage.
+    import optuna_dashboard
+
+    app = optuna_dashboard.wsgi(f"sqlite:///{sweep_dir / 'optuna.db'}")
+    def get(path: str) -> dict:
+        environ = {"PATH_INFO": path, "REQUEST_METHOD": "GET"}
+        setup_testing_defaults(environ)
+        status = []
+        body = b"".join(app(environ, lambda s, h, *a: status.append(s)))
+        assert status[0].startswith("200"), status
+        return json.loads(body)
+    (summary,) = get("/api/studies")["study_summaries"]
+    assert summary["study_name"] == "octosweep"
+    assert len(get(f"/api/studies/{summary['study_id']}")["trials"]) == 4
+
+
+COMMON = ("+hydra.sweeper.params.x='interval(0, 1)'", "hydra.sweeper.pruner.name=none",
+          "hydra.sweeper.heartbeat_interval=1", "hydra.sweeper.grace_period=2")
+
+
+def test_killed_sweep_resumes_and_requeues_its_running_trial(tmp_path):
+    sweep_dir, record = tmp_path / "sweep", tmp_path / "record"
+    args = (*COMMON, "hydra.sweeper.n_trials=4", "epochs=3", "epoch_s=0.4", f"record_dir={record}")
+    proc = subprocess.Popen(sweep_command(sweep_dir, *args), env=sweep_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not list(record.glob("2-*")):
+        assert proc.poll() is None and time.monotonic() < deadline, "trial 2 never started"
+        time.sleep(0.05)
+    time.sleep(0.3)  # into trial 2's first epoch
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed = load(sweep_dir).trials
+    assert [t.state for t in killed] == [TrialState.COMPLETE] * 2 + [TrialState.RUNNING]
+
+    run_sweep(sweep_dir, *args)  # the same command again
+    trials = load(sweep_dir).trials
+    assert trials[2].state == TrialState.FAIL
+    (retry,) = [t for t in trials if t.system_attrs.get("failed_trial") == 2]
+    assert retry.state == TrialState.COMPLETE and retry.params == trials[2].params
+    assert [t.number for t in counted(trials)] == [0, 1, 3, 4]
+    assert all(t.state == TrialState.COMPLETE for t in counted(trials))
+
+    run_sweep(sweep_dir, *args)  # finished: a third run adds nothing
+    assert len(load(sweep_dir).trials) == 5
+
+
+def test_median_pruner_prunes_trials_worse_than_the_median(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    run_sweep(sweep_dir, "+hydra.sweeper.params.x='interval(0, 1)'", "hydra.sweeper.n_trials=8",
+              "hydra.sweeper.pruner.name=median", "hydra.sweeper.pruner.n_startup_trials=2", "epochs=3")
+    trials = load(sweep_dir).trials
+    pruned = [t for t in trials if t.state == TrialState.PRUNED]
+    assert pruned, "seed 0 draws trials below the median: expected some pruned"
+    done: list[float] = []  # first-epoch values of completed trials so far (trials run one by one)
+    for t in trials:
+        below = len(done) >= 2 and t.intermediate_values[0] < statistics.median(done)
+        assert (t.state == TrialState.PRUNED) == below, (t.number, t.intermediate_values, done)
+        if t.state == TrialState.PRUNED:
+            # Stopped after its first epoch; its value is the last one it reported.
+            assert list(t.intermediate_values) == [0] and t.value == t.intermediate_values[0]
+            assert (sweep_dir / str(t.number) / "epoch.txt").read_text() == "0\n"
+        else:
+            done.append(t.intermediate_values[0])
+
+
+def test_sweep_stops_at_the_max_failure_rate(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    proc = run_sweep(sweep_dir, "+hydra.sweeper.params.x='interval(0, 1)'", "hydra.sweeper.n_trials=8",
+                     "hydra.sweeper.max_failure_rate=0.25", "fail_above=0.3", check=False)
+    assert proc.returncode != 0
+    trials = load(sweep_dir).trials
+    failed = [t for t in trials if t.state == TrialState.FAIL]
+    assert len(failed) == 3 and all(t.params["x"] > 0.3 for t in failed)  # 3 > 0.25 * 8
+    assert all(t.params["x"] <= 0.3 for t in trials if t.state == TrialState.COMPLETE)
+    assert "3 trials failed, more than max_failure_rate 0.25 of n_trials 8" in proc.stderr
+    assert "Traceback" not in proc.stderr  # a one-line error, not a stack
+    assert (sweep_dir / "trials.csv").exists()  # the outputs are written all the same

@@ -1,0 +1,117 @@
+"""The training app end to end on tiny configs: run directory, resume, skip, determinism."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pandas as pd
+import pytest
+import torch
+
+from conftest import ROOT, app_env, run_app
+from octosweep.rundir import PROGRESS_COLUMNS
+
+EPISODE_COLUMNS = {"episode", "t", "x", "y", "z", "ax", "ay", "az", "goal_x", "goal_y", "goal_z",
+                   "dg_x", "dg_y", "dg_z", "collision", "distance", "success"}
+
+
+def test_run_directory_holds_everything(tmp_path, tiny):
+    run = tmp_path / "run"
+    run_app(*tiny, "epochs=2", f"hydra.run.dir={run}")
+    progress = pd.read_csv(run / "progress.csv")
+    assert list(progress.columns) == PROGRESS_COLUMNS
+    assert progress.epoch.tolist() == [1, 2]
+    # 2 cycles x 2 envs x T=2 steps per epoch; 2 cycles x 2 batches per epoch.
+    assert progress.env_steps.tolist() == [8, 16]
+    assert progress.updates.tolist() == [4, 8]
+    assert progress.test_success.between(0, 1).all()
+
+    result = json.loads((run / "result.json").read_text())
+    assert result["status"] == "complete"
+    assert result["final_test_success"] == progress.test_success.iloc[-1]
+    assert result["best_test_success"] == progress.test_success.max()
+    assert result["objective"]["name"] == "last5_mean"
+    assert result["objective"]["value"] == pytest.approx(progress.test_success.mean())
+    assert result["command"].startswith("python -m octosweep") and "epochs=2" in result["command"]
+    assert {"torch", "stable_baselines3", "gymnasium", "octomap-python"} <= set(result["versions"])
+
+    state = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    assert state["epoch"] == 2 and len(state["records"]) == 2
+    episodes = pd.read_parquet(run / "episodes.parquet")
+    assert EPISODE_COLUMNS <= set(episodes.columns)
+    assert sorted(episodes.episode.unique()) == [0, 1, 2]
+    assert episodes.groupby("episode").t.max().le(1).all()  # T = 2 steps
+    assert "goal_frame: absolute" in (run / "config.yaml").read_text()
+    assert not list(run.rglob("*.tmp"))
+
+
+def test_same_seed_same_progress(tmp_path, tiny):
+    frames = []
+    for name in ("a", "b"):
+        run_app(*tiny, "epochs=1", "seed=3", "evaluate=false", f"hydra.run.dir={tmp_path / name}")
+        frames.append(pd.read_csv(tmp_path / name / "progress.csv").drop(columns="wall_s"))
+    pd.testing.assert_frame_equal(frames[0], frames[1])
+    run_app(*tiny, "epochs=1", "seed=4", "evaluate=false", f"hydra.run.dir={tmp_path / 'c'}")
+    other = pd.read_csv(tmp_path / "c" / "progress.csv").drop(columns="wall_s")
+    assert not other.equals(frames[0])
+
+
+def test_finished_run_is_skipped(tmp_path, tiny):
+    run = tmp_path / "run"
+    args = (*tiny, "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
+    run_app(*args)
+    before = (run / "result.json").read_bytes(), (run / "result.json").stat().st_mtime_ns
+    proc = run_app(*args)
+    assert "is finished; skipping it" in proc.stdout + proc.stderr
+    assert ((run / "result.json").read_bytes(), (run / "result.json").stat().st_mtime_ns) == before
+
+
+def test_sigkill_then_resume_from_last_epoch(tmp_path):
+    run = tmp_path / "run"
+    # Slow enough epochs that the kill lands mid-run.
+    args = ["task=random_direction", "epochs=4", "protocol.n_cycles=20", "protocol.n_batches=10",
+            "agent.hidden_size=64", "evaluate=false", f"hydra.run.dir={run}"]
+    proc = subprocess.Popen([sys.executable, "-m", "octosweep", *args], cwd=ROOT, env=app_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while not (run / "progress.csv").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(pd.read_csv(run / "progress.csv"))
+    assert 1 <= done < 4, "the kill should land between the first and the last epoch"
+    assert not (run / "result.json").exists()
+    first = pd.read_csv(run / "progress.csv")
+
+    resumed = run_app(*args)
+    assert f"after epoch {done}" in resumed.stdout + resumed.stderr
+    progress = pd.read_csv(run / "progress.csv")
+    assert progress.epoch.tolist() == [1, 2, 3, 4]
+    pd.testing.assert_frame_equal(progress.iloc[:done], first)  # kept, not redone
+    assert json.loads((run / "result.json").read_text())["status"] == "complete"
+
+
+@pytest.mark.parametrize("agent", ["her_td3", "her_sac"])
+def test_other_agents_train(tmp_path, tiny, agent):
+    run = tmp_path / agent
+    run_app(*tiny, f"agent={agent}", "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
+    assert json.loads((run / "result.json").read_text())["status"] == "complete"
+
+
+@pytest.mark.parametrize("override, message", [
+    ("reward_type=shaped", "reward_type"),
+    ("goal_frame=egocentric", "goal_frame"),
+    ("agent.actor_lr=-1", "agent.actor_lr must be > 0"),
+    ("epochs=0", "epochs must be >= 1"),
+    ("agent.polyak=1.5", "agent.polyak must be in [0, 1)"),
+])
+def test_bad_values_get_one_line_errors(tmp_path, override, message):
+    proc = run_app("task=random_direction", override, f"hydra.run.dir={tmp_path}", check=False)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
