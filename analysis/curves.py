@@ -12,6 +12,7 @@ from __future__ import annotations
 import pandas as pd
 
 from analysis.figures import Figure, plt
+from analysis.stats import median_iqr
 
 SMOOTHING_WINDOW = 5
 
@@ -30,12 +31,7 @@ def success_curves(progress: pd.DataFrame, runs: pd.DataFrame, window: int = SMO
     frame = frame.sort_values(["run", "epoch"])
     frame["smoothed"] = frame.groupby("run")["test_success"].transform(lambda s: smooth(s, window))
     grouped = frame.groupby(["task", "variant", "epoch"])["smoothed"]
-    return pd.DataFrame({
-        "median": grouped.median(),
-        "q25": grouped.quantile(0.25),
-        "q75": grouped.quantile(0.75),
-        "n": grouped.count(),
-    }).reset_index()
+    return median_iqr(grouped)
 
 
 def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW) -> Figure:

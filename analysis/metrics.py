@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.figures import Figure, plt
+from analysis.stats import median_iqr
 
 METRICS = ("distance", "cosine", "magnitude", "collisions")
 LABELS = {
@@ -59,12 +60,7 @@ def aggregate_metrics(steps: pd.DataFrame, by: str = "variant") -> pd.DataFrame:
     that value): columns by, t, metric, median, q25, q75, n."""
     long = steps.melt(id_vars=[by, "t"], value_vars=list(METRICS), var_name="metric")
     grouped = long.groupby([by, "metric", "t"])["value"]
-    return pd.DataFrame({
-        "median": grouped.median(),
-        "q25": grouped.quantile(0.25),
-        "q75": grouped.quantile(0.75),
-        "n": grouped.count(),
-    }).reset_index()
+    return median_iqr(grouped)
 
 
 def plot_step_metrics(agg: pd.DataFrame, title: str, by: str = "variant") -> Figure:

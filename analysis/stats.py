@@ -27,6 +27,16 @@ THESIS_FINAL_SUCCESS: dict[str, tuple[float, str]] = {
 }
 
 
+def median_iqr(grouped: "pd.core.groupby.SeriesGroupBy") -> pd.DataFrame:
+    """Median, quartiles and count of each group: the summary every figure draws."""
+    return pd.DataFrame({
+        "median": grouped.median(),
+        "q25": grouped.quantile(0.25),
+        "q75": grouped.quantile(0.75),
+        "n": grouped.count(),
+    }).reset_index()
+
+
 def iqm(values: np.ndarray) -> float:
     """Interquartile mean: the mean of the middle 50 % (scipy's trim_mean, 25 % cut each side)."""
     return float(trim_mean(values, 0.25))

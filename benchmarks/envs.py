@@ -28,6 +28,8 @@ def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
     env = gym.make(task_id, backend=backend)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (4096, 3)).astype(np.float32)
+    env.step(actions[-1])  # warm-up: the first call may compile a kernel
+    env.reset(seed=0)
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < budget_s or steps < 10:
         _, _, terminated, truncated, _ = env.step(actions[steps % len(actions)])

@@ -130,8 +130,9 @@ def _lookup(kx: int, ky: int, kz: int, layer: int, table: np.ndarray, coarse_val
 
 
 @jit_inline
-def _point_lookup(point: np.ndarray, layer: int, inv_res: float, max_val: int, table: np.ndarray,
-                  coarse_val: np.ndarray, coarse_brick: np.ndarray, bricks: np.ndarray) -> float:
+def point_lookup(point: np.ndarray, layer: int, inv_res: float, max_val: int, table: np.ndarray,
+                 coarse_val: np.ndarray, coarse_brick: np.ndarray, bricks: np.ndarray) -> float:
+    """Log-odds at a metric point read at one layer's depth (NaN = no node or outside the keys)."""
     kx = coord_to_key(point[0], inv_res, max_val)
     ky = coord_to_key(point[1], inv_res, max_val)
     kz = coord_to_key(point[2], inv_res, max_val)
@@ -149,30 +150,38 @@ def _sample_kernel(positions, offsets, layer_of_offset, inv_res, max_val, table,
         for j in range(offsets.shape[0]):
             for a in range(3):
                 point[a] = positions[i, a] + offsets[j, a]
-            out[i, j] = _point_lookup(point, layer_of_offset[j], inv_res, max_val, table,
-                                      coarse_val, coarse_brick, bricks)
+            out[i, j] = point_lookup(point, layer_of_offset[j], inv_res, max_val, table,
+                                     coarse_val, coarse_brick, bricks)
     return out
+
+
+@jit_inline
+def segment_blocked(start: np.ndarray, end: np.ndarray, inv_res: float, max_val: int, tshift: int,
+                    occ_thres: float, table: np.ndarray, coarse_val: np.ndarray, coarse_brick: np.ndarray,
+                    bricks: np.ndarray, scratch: np.ndarray) -> bool:
+    """Does the segment touch a voxel of layer 0 that is occupied or unknown (``scratch``: (5, 3) float64)."""
+    count = dda_start(start, end, inv_res, max_val, tshift, scratch)
+    if count == 0:  # an end outside the key range
+        return True
+    for step in range(count):
+        if step:
+            dda_next(scratch)
+        # Any finest key inside the cell reads the same node at this depth.
+        value = _lookup(int(scratch[0, 0]) << tshift, int(scratch[0, 1]) << tshift,
+                        int(scratch[0, 2]) << tshift, 0, table, coarse_val, coarse_brick, bricks)
+        if not value < occ_thres:  # occupied, or NaN (unknown)
+            return True
+    return False
 
 
 @jit
 def _blocked_kernel(starts, ends, inv_res, max_val, tshift, occ_thres, table, coarse_val,
                     coarse_brick, bricks):
-    out = np.zeros(starts.shape[0], dtype=np.bool_)
-    state = np.empty((5, 3))
+    out = np.empty(starts.shape[0], dtype=np.bool_)
+    scratch = np.empty((5, 3))
     for i in range(starts.shape[0]):
-        count = dda_start(starts[i], ends[i], inv_res, max_val, tshift, state)
-        if count == 0:
-            out[i] = True
-            continue
-        for step in range(count):
-            if step:
-                dda_next(state)
-            # Any finest key inside the cell reads the same node at this depth.
-            value = _lookup(int(state[0, 0]) << tshift, int(state[0, 1]) << tshift,
-                            int(state[0, 2]) << tshift, 0, table, coarse_val, coarse_brick, bricks)
-            if not value < occ_thres:  # occupied, or NaN (unknown)
-                out[i] = True
-                break
+        out[i] = segment_blocked(starts[i], ends[i], inv_res, max_val, tshift, occ_thres, table, coarse_val,
+                                 coarse_brick, bricks, scratch)
     return out
 
 

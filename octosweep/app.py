@@ -15,6 +15,7 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import optuna
 import torch as th
 from hydra.core.hydra_config import HydraConfig
@@ -25,12 +26,12 @@ from tqdm import tqdm
 
 from octosweep import mpi_run
 from octosweep.config import validate
-from octosweep.distributed import LocalComm, get_comm, rank_seed
+from octosweep.distributed import Comm, LocalComm, get_comm, rank_seed
 from octosweep.evaluate import write_episodes
 from octosweep.objective import objective
-from octosweep.rundir import RunDir, write_json, write_text
+from octosweep.rundir import EpochRecord, RunDir, write_json, write_text
 from octosweep.trainer import Trainer
-from octosweep.trial import open_trial
+from octosweep.trial import TrialReporter, open_trial
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +88,7 @@ def train(cfg: DictConfig, run_dir: RunDir) -> None:
             bar.update(1)
             bar.set_postfix(test_success=f"{record.test_success:.2f}")
             log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
-            pruned = bool(comm.allreduce_sum(_flag(reporter is not None and _prune(reporter, record)))[0])
+            pruned = pruned_by_trial(reporter, record, comm)
 
     if writer:
         if not pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
@@ -96,18 +97,15 @@ def train(cfg: DictConfig, run_dir: RunDir) -> None:
     trainer.close()
 
 
-def _prune(reporter, record) -> bool:
-    try:
-        reporter.report(record.epoch, record.test_success)
-    except optuna.TrialPruned:
-        return True
-    return False
-
-
-def _flag(value: bool):
-    import numpy as np
-
-    return np.array([1.0 if value else 0.0])
+def pruned_by_trial(reporter: TrialReporter | None, record: EpochRecord, comm: Comm) -> bool:
+    """Report the epoch to the Optuna trial (rank 0 holds it) and tell every rank its verdict."""
+    pruned = 0.0
+    if reporter is not None:
+        try:
+            reporter.report(record.epoch, record.test_success)
+        except optuna.TrialPruned:
+            pruned = 1.0
+    return bool(comm.allreduce_sum(np.array([pruned]))[0])
 
 
 def show_progress(cfg: DictConfig) -> bool:

@@ -4,16 +4,20 @@
 #   python -m octosweep -m +search=quick
 defaults:
   - override /hydra/sweeper: optuna
+  - override /hydra/launcher: mpi
 
 name: tune_quick
 task:
   eval_episodes: 10
 epochs: 5
 protocol:
-  n_cycles: 5
-  n_batches: 10
+  n_cycles: 10
+  n_batches: 20
 
 hydra:
+  launcher:
+    max_parallel: 2
+    ranks: 1
   sweep:
     # One dir per trial: the app's default, named by all overrides, outgrows the 255-byte
     # limit of a file name with this many params.
@@ -21,7 +25,7 @@ hydra:
   sweeper:
     study_name: ${name}
     n_trials: 12
-    n_jobs: 1
+    n_jobs: 2        # two trials at a time, one per core
     sampler:
       name: random
       seed: 0

@@ -1,0 +1,223 @@
+"""The navigation task's arithmetic on a batch of agents, as numba kernels.
+
+Each piece (clipping an action into a target, finishing a move once its collision is
+known, a reward, an observation value, the goal frames) is one inline function. The
+compiled backend runs them, together with its voxel reads, as ONE kernel per step
+(``compiled_step``), so a step costs one call from Python whatever the batch size. The
+octomap backend cannot be called from numba: it runs the same pieces as three small
+kernels around its OctoMap queries (``clip_targets``, ``finish_moves``,
+``observation_values``). Both backends, and any batch size, therefore compute the same
+numbers with the same floating-point operations.
+
+Agent state is one (4, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
+goal frozen at reset, goal frame ``thesis``) and ``STEP`` (the last step taken, 0 after a
+collision). Per-agent step results are two arrays: ``values`` (2, n) float64 = (reward,
+distance) and ``flags`` (3, n) bool = (terminated, success, collision), whose rows are
+contiguous views.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.query import point_lookup, segment_blocked
+from envs.raycast import jit, jit_inline
+
+POS, GOAL, FROZEN, STEP = 0, 1, 2, 3
+REWARD, DISTANCE = 0, 1
+TERMINATED, SUCCESS, COLLISION = 0, 1, 2
+# Goal frames as kernel codes, in NavigationTask's order.
+THESIS, RELATIVE, ABSOLUTE = 0, 1, 2
+
+
+@jit_inline
+def _observation_value(logodds: float, discrete: bool, threshold: float) -> float:
+    """One observation entry from a node's log-odds (NaN = no node, seen as 1)."""
+    if np.isnan(logodds):
+        return 1.0
+    if discrete:
+        return 1.0 if logodds >= threshold else 0.0
+    # OctoMap's probability(): 1 - 1 / (1 + exp(logodds)), in double.
+    return 1.0 - 1.0 / (1.0 + np.exp(np.float64(logodds)))
+
+
+@jit_inline
+def _write_goals(i: int, state: np.ndarray, frame: int, step_size: float, achieved: np.ndarray,
+                 desired: np.ndarray) -> None:
+    """Agent i's achieved and desired goal in the goal frame, as float32 (what it observes)."""
+    for a in range(3):
+        if frame == ABSOLUTE:
+            achieved[i, a] = state[POS, i, a] / step_size
+            desired[i, a] = state[GOAL, i, a] / step_size
+        else:
+            achieved[i, a] = state[STEP, i, a]
+            if frame == THESIS:
+                desired[i, a] = state[FROZEN, i, a]  # read once per episode by the thesis's agent
+            else:
+                desired[i, a] = (state[GOAL, i, a] - state[POS, i, a]) / step_size
+
+
+@jit_inline
+def _reward(ax: float, ay: float, az: float, dx: float, dy: float, dz: float, step_size: float,
+            threshold: float, dense: bool, frame: int) -> float:
+    """Reward for achieving (ax, ay, az) when (dx, dy, dz) was desired (goal-space units)."""
+    ex, ey, ez = ax - dx, ay - dy, az - dz
+    distance = np.sqrt(ex * ex + ey * ey + ez * ez) * step_size  # numpy's norm sums in this order
+    if dense:
+        return -distance
+    reached = distance <= threshold
+    if frame != ABSOLUTE:
+        reached = reached and (ax != 0.0 or ay != 0.0 or az != 0.0)  # standing still is no step taken
+    return 0.0 if reached else -1.0
+
+
+@jit_inline
+def _clip_target(i: int, state: np.ndarray, actions: np.ndarray, step_size: float, act: np.ndarray,
+                 target: np.ndarray) -> None:
+    """Agent i's action clipped to the action box (into ``act``) and the point it aims at."""
+    for a in range(3):
+        act[a] = min(max(actions[i, a], -1.0), 1.0)
+        target[a] = state[POS, i, a] + act[a] * step_size
+
+
+@jit_inline
+def _finish_move(i: int, collided: bool, act: np.ndarray, target: np.ndarray, state: np.ndarray,
+                 step_size: float, threshold: float, dense: bool, frame: int, end_on_collision: bool,
+                 achieved: np.ndarray, desired: np.ndarray, values: np.ndarray, flags: np.ndarray) -> None:
+    """Move agent i (or keep it in place), then write its goals, reward, distance and flags."""
+    # The reward is for the goal the agent saw when it acted (its observation's desired goal).
+    _write_goals(i, state, frame, step_size, achieved, desired)
+    dx, dy, dz = np.float64(desired[i, 0]), np.float64(desired[i, 1]), np.float64(desired[i, 2])
+    for a in range(3):
+        if not collided:
+            state[POS, i, a] = target[a]
+        state[STEP, i, a] = 0.0 if collided else act[a]
+    _write_goals(i, state, frame, step_size, achieved, desired)
+    ex = state[POS, i, 0] - state[GOAL, i, 0]
+    ey = state[POS, i, 1] - state[GOAL, i, 1]
+    ez = state[POS, i, 2] - state[GOAL, i, 2]
+    distance = np.sqrt(ex * ex + ey * ey + ez * ez)
+    success = distance <= threshold
+    values[REWARD, i] = _reward(np.float64(achieved[i, 0]), np.float64(achieved[i, 1]), np.float64(achieved[i, 2]),
+                                dx, dy, dz, step_size, threshold, dense, frame)
+    values[DISTANCE, i] = distance
+    flags[TERMINATED, i] = success or (collided and end_on_collision)
+    flags[SUCCESS, i] = success
+    flags[COLLISION, i] = collided
+
+
+@jit_inline
+def _inside(point: np.ndarray, bounds: np.ndarray) -> bool:
+    """Inside the map's metric bounds (a (2, 3) min/max box)."""
+    for a in range(3):
+        if not bounds[0, a] <= point[a] <= bounds[1, a]:
+            return False
+    return True
+
+
+@jit_inline
+def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
+    """Results of an agent that does not step (it resets instead): all zero."""
+    values[REWARD, i] = values[DISTANCE, i] = 0.0
+    flags[TERMINATED, i] = flags[SUCCESS, i] = flags[COLLISION, i] = False
+
+
+@jit
+def compiled_step(active, state, actions, step_size, threshold, dense, frame, end_on_collision, discrete,
+                  bounds, offsets, layer_of_offset, inv_res, max_val, tshift, occ_thres, table, coarse_val,
+                  coarse_brick, bricks, observation, achieved, desired, values, flags):
+    """One step of every active agent on the compiled backend: move, collide, reward, observe.
+
+    Writes the outputs (observation rows of inactive agents are left as they are) and
+    returns False, before changing anything, if an action is not finite.
+    """
+    n = state.shape[1]
+    for i in range(n):
+        for a in range(3):
+            if active[i] and not np.isfinite(actions[i, a]):
+                return False
+    act, target, point, scratch = np.empty(3), np.empty(3), np.empty(3), np.empty((5, 3))
+    for i in range(n):
+        if not active[i]:
+            _idle(i, values, flags)
+            continue
+        _clip_target(i, state, actions, step_size, act, target)
+        collided = not (_inside(state[POS, i], bounds) and _inside(target, bounds)) or segment_blocked(
+            state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks,
+            scratch)
+        _finish_move(i, collided, act, target, state, step_size, threshold, dense, frame, end_on_collision,
+                     achieved, desired, values, flags)
+        for j in range(offsets.shape[0]):
+            for a in range(3):
+                point[a] = state[POS, i, a] + offsets[j, a]
+            logodds = point_lookup(point, layer_of_offset[j], inv_res, max_val, table, coarse_val,
+                                    coarse_brick, bricks)
+            observation[i, j] = _observation_value(logodds, discrete, occ_thres)
+    return True
+
+
+@jit
+def compiled_observe(indices, state, frame, step_size, discrete, offsets, layer_of_offset, inv_res, max_val,
+                     occ_thres, table, coarse_val, coarse_brick, bricks, observation, achieved, desired):
+    """The observation and goals of agents ``indices`` on the compiled backend (after a reset)."""
+    point = np.empty(3)
+    for i in indices:
+        _write_goals(i, state, frame, step_size, achieved, desired)
+        for j in range(offsets.shape[0]):
+            for a in range(3):
+                point[a] = state[POS, i, a] + offsets[j, a]
+            logodds = point_lookup(point, layer_of_offset[j], inv_res, max_val, table, coarse_val,
+                                    coarse_brick, bricks)
+            observation[i, j] = _observation_value(logodds, discrete, occ_thres)
+
+
+@jit
+def clip_targets(active, state, actions, step_size):
+    """Octomap backend, before its collision queries: (clipped actions, targets), or None if not finite."""
+    n = state.shape[1]
+    for i in range(n):
+        for a in range(3):
+            if active[i] and not np.isfinite(actions[i, a]):
+                return None
+    acts, targets = np.zeros((n, 3)), np.zeros((n, 3))
+    for i in range(n):
+        if active[i]:
+            _clip_target(i, state, actions, step_size, acts[i], targets[i])
+    return acts, targets
+
+
+@jit
+def finish_moves(active, collided, acts, targets, state, step_size, threshold, dense, frame, end_on_collision,
+                 achieved, desired, values, flags):
+    """Octomap backend, after its collision queries: the rest of ``compiled_step`` but the observation."""
+    for i in range(state.shape[1]):
+        if active[i]:
+            _finish_move(i, collided[i], acts[i], targets[i], state, step_size, threshold, dense, frame,
+                         end_on_collision, achieved, desired, values, flags)
+        else:
+            _idle(i, values, flags)
+
+
+@jit
+def observation_values(logodds, discrete, threshold, indices, observation):
+    """Rows ``indices`` of ``observation`` from the log-odds the octomap backend read (row k -> agent indices[k])."""
+    for k in range(indices.shape[0]):
+        for j in range(logodds.shape[1]):
+            observation[indices[k], j] = _observation_value(logodds[k, j], discrete, threshold)
+
+
+@jit
+def write_goals(indices, state, frame, step_size, achieved, desired):
+    """Achieved and desired goals of agents ``indices`` (octomap backend, after a reset)."""
+    for i in indices:
+        _write_goals(i, state, frame, step_size, achieved, desired)
+
+
+@jit
+def rewards(achieved, desired, step_size, threshold, dense, frame):
+    """``compute_reward`` on (k, 3) float64 goals: the reward a step gives, for any goals."""
+    out = np.empty(achieved.shape[0])
+    for k in range(achieved.shape[0]):
+        out[k] = _reward(achieved[k, 0], achieved[k, 1], achieved[k, 2], desired[k, 0], desired[k, 1],
+                         desired[k, 2], step_size, threshold, dense, frame)
+    return out

@@ -1,0 +1,54 @@
+"""`make sweep`'s path on a tiny scale: the quick preset through the MPI launcher, then the
+report over its sweep directory; and every preset and group composes."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, TINY, app_env, run_app
+from octosweep.config import compose
+
+CONF = ROOT / "conf"
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
+def test_every_experiment_preset_composes(experiment):
+    cfg = compose(f"+experiment={experiment}")
+    assert cfg.name == experiment
+
+
+@pytest.mark.parametrize("task", sorted(p.stem for p in (CONF / "task").glob("*.yaml")))
+def test_every_task_config_names_a_registered_id(task):
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    cfg = compose(f"task={task}")
+    spec = gym.spec(cfg.task.id)
+    assert spec.max_episode_steps == cfg.task.max_episode_steps
+
+
+def test_quick_sweep_then_report(tmp_path):
+    sweep = tmp_path / "sweep"
+    run_app("-m", "+experiment=quick", *TINY, "epochs=2", "goal_frame=thesis,absolute", "reward_type=sparse",
+            "observation_type=continuous", "seed=0", f"hydra.sweep.dir={sweep}", timeout=600)
+    results = sorted(sweep.rglob("result.json"))
+    assert len(results) == 2
+    assert {json.loads(r.read_text())["status"] for r in results} == {"complete"}
+    # Each job in its own directory named by its overrides.
+    assert sorted("goal_frame=absolute" in p.parent.name for p in results) == [False, True]
+
+    out = tmp_path / "report"
+    proc = subprocess.run([sys.executable, "-m", "analysis.report", str(sweep), "--out", str(out)],
+                          cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    page = (out / "index.html").read_text()
+    assert page.count("<table") >= 2
+    assert len(re.findall(r'<img[^>]+src="data:image/png;base64,', page)) >= 3
+    assert "thesis" in page and "absolute" in page
