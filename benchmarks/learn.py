@@ -24,7 +24,7 @@ OUT = Path("reports/bench/learn")
 # task -> overrides that set its budget
 BUDGETS = {
     "random_direction": ["epochs=10", "protocol.n_cycles=20"],
-    "empty_randomized": ["epochs=10", "protocol.n_cycles=20"],
+    "empty_randomized": ["epochs=5", "protocol.n_cycles=20"],
 }
 AGENTS = ["her_ddpg", "her_td3"]
 FRAMES = ["absolute", "thesis"]

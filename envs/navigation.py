@@ -13,12 +13,15 @@ import numpy as np
 import octomap
 
 from envs.maps import MapSpec, resolve_map
+from envs.query import CompiledBackend
 from envs.sampling import FreeSpaceSampler, RangeSampler
+from envs.step import (FROZEN, GOAL, POS, STEP, clip_targets, compiled_observe, compiled_step, finish_moves,
+                       observation_values, rewards, write_goals)
 from envs.world import OctreeWorld
 
 REWARD_TYPES = ("sparse", "dense")
 OBSERVATION_TYPES = ("continuous", "discrete")
-GOAL_FRAMES = ("thesis", "relative", "absolute")
+GOAL_FRAMES = ("thesis", "relative", "absolute")  # envs.step's codes THESIS, RELATIVE, ABSOLUTE
 
 
 def _choice(value: Any, name: str, options: tuple[str, ...]) -> str:
@@ -66,6 +69,7 @@ class NavigationTask:
         self.sampler = (FreeSpaceSampler(self.world, min_distance) if all(auto)
                         else RangeSampler(self.world, start_range, goal_range))
         self.observation_space, self.action_space = self._spaces()
+        self._kernel_constants()
 
     def _spaces(self) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
         low, high = self.world.bounds / self.max_step_size
@@ -80,69 +84,100 @@ class NavigationTask:
         return spaces, gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
 
     # --- batched pieces ------------------------------------------------------------------
+    # Agent state is one (4, n, 3) array (see envs.step); the kernels do the arithmetic.
 
-    def check_actions(self, actions: Any, n: int) -> np.ndarray:
-        """Actions as (n, 3) float64 clipped to the action box (a user's wrong shape is an error)."""
-        array = np.asarray(actions, dtype=np.float64)
+    def _kernel_constants(self) -> None:
+        """Arguments of the step kernels that never change, bound once."""
+        world = self.world
+        self._compiled = isinstance(world.backend, CompiledBackend)
+        self._task_args = (self.max_step_size, self.distance_threshold, self.reward_type == "dense",
+                           GOAL_FRAMES.index(self.goal_frame), self.end_on_collision)
+        self._discrete = self.observation_type == "discrete"
+        if self._compiled:
+            backend, info = world.backend, world.backend.info
+            self._map_args = (info.inv_res, info.max_val, info.tree_depth - world.depth, info.occ_thres_log,
+                              backend.table, backend.coarse_val, backend.coarse_brick, backend.bricks)
+            self._scratch = np.empty((7, 3))  # the step kernel's work space (it allocates nothing)
+            self._step_args = (*self._task_args, self._discrete, world.bounds, world.offsets, world.offset_layer,
+                               *self._map_args)
+            self._observe_args = (GOAL_FRAMES.index(self.goal_frame), self.max_step_size, self._discrete,
+                                  world.offsets, world.offset_layer, info.inv_res, info.max_val, info.occ_thres_log,
+                                  *self._map_args[4:])
+
+    def new_state(self, n: int) -> np.ndarray:
+        """Zeroed state of n agents: (4, n, 3) float64, rows position, goal, frozen goal, last step."""
+        return np.zeros((4, n, 3))
+
+    def new_results(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Buffers for the step results of n agents: values (2, n) float64 and flags (3, n) bool."""
+        return np.zeros((2, n)), np.zeros((3, n), dtype=bool)
+
+    def reset_agent(self, state: np.ndarray, i: int, rng: np.random.Generator) -> None:
+        """Start a new episode for agent i: start, goal and the frozen desired goal."""
+        start, goal = self.sampler.sample(rng)
+        state[POS, i], state[GOAL, i] = start, goal
+        state[FROZEN, i] = (goal - start) / self.max_step_size
+        state[STEP, i] = 0.0
+
+    def _outputs(self, n: int, squeeze: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh observation arrays (users keep what a step returns), without the batch axis if ``squeeze``."""
+        batch = () if squeeze else (n,)
+        return (np.empty(batch + (self.world.observation_size,), dtype=np.float32),
+                np.empty(batch + (3,), dtype=np.float32), np.empty(batch + (3,), dtype=np.float32))
+
+    def observe(self, state: np.ndarray, indices: np.ndarray, out: tuple[np.ndarray, ...] | None = None,
+                squeeze: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(observation, achieved_goal, desired_goal) of agents ``indices``, written into ``out`` (or new arrays).
+
+        ``squeeze``: a batch of one returned without its batch axis (the single env).
+        """
+        out = self._outputs(state.shape[1], squeeze) if out is None else out
+        if self._compiled:
+            compiled_observe(indices, state, *self._observe_args, *out)
+        else:
+            write_goals(indices, state, GOAL_FRAMES.index(self.goal_frame), self.max_step_size, out[1], out[2])
+            self._octomap_observation(state, indices, out[0])
+        return out
+
+    def _octomap_observation(self, state: np.ndarray, indices: np.ndarray, observation: np.ndarray) -> None:
+        world = self.world
+        logodds = world.backend.sample(state[POS, indices], world.offsets, world.offset_layer)
+        observation_values(logodds, self._discrete, world.occupancy_threshold_log, indices,
+                           observation.reshape(state.shape[1], world.observation_size))
+
+    def step(self, state: np.ndarray, actions: Any, active: np.ndarray, values: np.ndarray, flags: np.ndarray,
+             squeeze: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step of the ``active`` agents; the others get zero results and keep their observation rows.
+
+        Writes ``values`` (reward, distance) and ``flags`` (terminated, success, collision)
+        (see ``new_results``) and returns the new (observation, achieved_goal,
+        desired_goal). ``actions`` are clipped to the action box.
+        """
+        n = state.shape[1]
+        array = np.ascontiguousarray(actions, dtype=np.float64)
         if array.size != n * 3:
-            raise ValueError(f"action must have shape {(n, 3) if n > 1 else (3,)}, got {array.shape}")
-        array = array.reshape(n, 3)
-        if not np.isfinite(array).all():
+            raise ValueError(f"action must have shape {(n, 3) if n > 1 else (3,)}, got {np.shape(actions)}")
+        obs = self._outputs(n, squeeze)
+        if self._compiled:
+            if not compiled_step(active, state, array, *self._step_args, *obs, values, flags, self._scratch):
+                raise ValueError("action must be finite")
+            return obs
+        clipped = clip_targets(active, state, array, self.max_step_size)
+        if clipped is None:
             raise ValueError("action must be finite")
-        return np.clip(array, -1.0, 1.0)
-
-    def achieved_goal(self, positions: np.ndarray, steps: np.ndarray) -> np.ndarray:
-        """The goal-space point reached: the step taken (0 after a collision), or the position."""
-        return positions / self.max_step_size if self.goal_frame == "absolute" else steps
-
-    def desired_goal(self, positions: np.ndarray, goals: np.ndarray, frozen: np.ndarray) -> np.ndarray:
-        if self.goal_frame == "absolute":
-            return goals / self.max_step_size
-        if self.goal_frame == "thesis":
-            return frozen  # read once per episode by the thesis's agent
-        return (goals - positions) / self.max_step_size
-
-    def observe(self, positions: np.ndarray, goals: np.ndarray, steps: np.ndarray, frozen: np.ndarray) -> dict[str, np.ndarray]:
-        """The batched Dict observation."""
-        return {
-            "observation": self.world.observe(positions, self.observation_type),
-            "achieved_goal": self.achieved_goal(positions, steps).astype(np.float32),
-            "desired_goal": self.desired_goal(positions, goals, frozen).astype(np.float32),
-        }
+        acts, targets = clipped
+        moving = np.flatnonzero(active)
+        collided = np.zeros(n, dtype=bool)
+        collided[moving] = self.world.collides(state[POS, moving], targets[moving])
+        finish_moves(active, collided, acts, targets, state, *self._task_args, obs[1], obs[2], values, flags)
+        self._octomap_observation(state, moving, obs[0])
+        return obs
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any = None) -> np.ndarray:
         """Reward for reaching ``achieved_goal`` when ``desired_goal`` was wanted; works on batches."""
-        achieved = np.asarray(achieved_goal, dtype=np.float64)
-        desired = np.asarray(desired_goal, dtype=np.float64)
-        distance = np.linalg.norm(achieved - desired, axis=-1) * self.max_step_size
-        if self.reward_type == "dense":
-            return -distance
-        reached = distance <= self.distance_threshold
-        if self.goal_frame != "absolute":
-            reached &= (achieved != 0).any(axis=-1)  # standing still never counts as a step taken
-        return reached.astype(np.float64) - 1.0
-
-    def move(self, positions: np.ndarray, goals: np.ndarray, frozen: np.ndarray, actions: np.ndarray):
-        """One step for every agent.
-
-        Returns new positions, steps taken (actions, 0 where collided), rewards,
-        terminated flags and the info arrays (is_success, collision, distance).
-        """
-        desired_before = self.desired_goal(positions, goals, frozen)
-        targets = positions + actions * self.max_step_size
-        collision = self.world.collides(positions, targets)
-        positions = np.where(collision[:, None], positions, targets)
-        steps = np.where(collision[:, None], 0.0, actions)
-        distance = np.linalg.norm(positions - goals, axis=-1)
-        success = distance <= self.distance_threshold
-        # The reward is for the goal the agent saw when it acted (its observation's desired goal).
-        achieved = self.achieved_goal(positions, steps).astype(np.float32)
-        rewards = self.compute_reward(achieved, desired_before.astype(np.float32))
-        terminated = success | (collision & self.end_on_collision)
-        info = {"is_success": success, "collision": collision, "distance": distance}
-        return positions, steps, rewards, terminated, info
-
-    def reset_one(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A new episode's start, goal and frozen desired goal for one agent."""
-        start, goal = self.sampler.sample(rng)
-        return start, goal, (goal - start) / self.max_step_size
+        achieved, desired = np.broadcast_arrays(np.asarray(achieved_goal, dtype=np.float64),
+                                                np.asarray(desired_goal, dtype=np.float64))
+        out = rewards(np.ascontiguousarray(achieved.reshape(-1, 3)), np.ascontiguousarray(desired.reshape(-1, 3)),
+                      self.max_step_size, self.distance_threshold, self.reward_type == "dense",
+                      GOAL_FRAMES.index(self.goal_frame))
+        return out[0] if achieved.ndim == 1 else out.reshape(achieved.shape[:-1])

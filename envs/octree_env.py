@@ -9,6 +9,7 @@ import numpy as np
 
 from envs.maps import MapSpec
 from envs.navigation import NavigationTask
+from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SUCCESS, TERMINATED
 
 
 class OctreeEnv(gym.Env):
@@ -46,30 +47,35 @@ class OctreeEnv(gym.Env):
         self.tree, self.depth, self.voxel_size = self.world.tree, self.world.depth, self.world.voxel_size
         self.bounds = self.world.bounds
         self.max_step_size = self.task.max_step_size
-        self.position = np.zeros(3)
-        self.goal = np.zeros(3)
-        self._frozen = np.zeros((1, 3))
-        self._step = np.zeros((1, 3))
+        self._state = self.task.new_state(1)
+        self._agent = np.zeros(1, dtype=np.int64)  # the batch's only index
+        self._active = np.ones(1, dtype=bool)
+        self._values, self._flags = self.task.new_results(1)
 
-    def _obs(self) -> dict[str, np.ndarray]:
-        batch = self.task.observe(self.position[None], self.goal[None], self._step, self._frozen)
-        return {key: value[0] for key, value in batch.items()}
+    @property
+    def position(self) -> np.ndarray:
+        """The agent's position, float64 (3,) (a copy: the state changes in place)."""
+        return self._state[POS, 0].copy()
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The episode's goal, float64 (3,) (a copy)."""
+        return self._state[GOAL, 0].copy()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        start, goal, frozen = self.task.reset_one(self.np_random)
-        self.position, self.goal, self._frozen = start, goal, frozen[None]
-        self._step = np.zeros((1, 3))
-        return self._obs(), {}
+        self.task.reset_agent(self._state, 0, self.np_random)
+        observation, achieved, desired = self.task.observe(self._state, self._agent, squeeze=True)
+        return {"observation": observation, "achieved_goal": achieved, "desired_goal": desired}, {}
 
     def step(self, action: Any):
-        actions = self.task.check_actions(action, 1)
-        positions, self._step, rewards, terminated, info = self.task.move(
-            self.position[None], self.goal[None], self._frozen, actions)
-        self.position = positions[0]
-        info = {"is_success": bool(info["is_success"][0]), "collision": bool(info["collision"][0]),
-                "distance": float(info["distance"][0])}
-        return self._obs(), float(rewards[0]), bool(terminated[0]), False, info
+        # The hot path of single-env training: one kernel call and a few conversions.
+        values, flags = self._values, self._flags
+        observation, achieved, desired = self.task.step(self._state, action, self._active, values, flags, squeeze=True)
+        obs = {"observation": observation, "achieved_goal": achieved, "desired_goal": desired}
+        info = {"is_success": bool(flags[SUCCESS, 0]), "collision": bool(flags[COLLISION, 0]),
+                "distance": float(values[DISTANCE, 0])}
+        return obs, float(values[REWARD, 0]), bool(flags[TERMINATED, 0]), False, info
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Batched reward (HER relabelling calls this with arrays of goals)."""

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 import octomap
 
-from envs.raycast import coord_to_key, dda_next, dda_start, jit, jit_inline, segment_cells
+from envs.raycast import coord_to_key, dda_next, dda_start, jit, jit_inline, jit_noalloc, segment_cells
 
 BACKENDS = ("octomap", "compiled")
 
@@ -130,29 +130,25 @@ def _lookup(kx: int, ky: int, kz: int, layer: int, table: np.ndarray, coarse_val
 
 
 @jit_inline
-def point_lookup(point: np.ndarray, layer: int, inv_res: float, max_val: int, table: np.ndarray,
+def point_lookup(x: float, y: float, z: float, layer: int, inv_res: float, max_val: int, table: np.ndarray,
                  coarse_val: np.ndarray, coarse_brick: np.ndarray, bricks: np.ndarray) -> float:
-    """Log-odds at a metric point read at one layer's depth (NaN = no node or outside the keys)."""
-    kx = coord_to_key(point[0], inv_res, max_val)
-    ky = coord_to_key(point[1], inv_res, max_val)
-    kz = coord_to_key(point[2], inv_res, max_val)
+    """Log-odds at metric point (x, y, z) read at one layer's depth (NaN = no node or outside the keys)."""
+    kx = coord_to_key(x, inv_res, max_val)
+    ky = coord_to_key(y, inv_res, max_val)
+    kz = coord_to_key(z, inv_res, max_val)
     if kx < 0 or ky < 0 or kz < 0:
         return np.nan
     return _lookup(kx, ky, kz, layer, table, coarse_val, coarse_brick, bricks)
 
 
-@jit
+@jit_noalloc
 def _sample_kernel(positions, offsets, layer_of_offset, inv_res, max_val, table, coarse_val,
-                   coarse_brick, bricks):
-    out = np.empty((positions.shape[0], offsets.shape[0]), dtype=np.float32)
-    point = np.empty(3)
+                   coarse_brick, bricks, out):
     for i in range(positions.shape[0]):
         for j in range(offsets.shape[0]):
-            for a in range(3):
-                point[a] = positions[i, a] + offsets[j, a]
-            out[i, j] = point_lookup(point, layer_of_offset[j], inv_res, max_val, table,
-                                     coarse_val, coarse_brick, bricks)
-    return out
+            out[i, j] = point_lookup(positions[i, 0] + offsets[j, 0], positions[i, 1] + offsets[j, 1],
+                                     positions[i, 2] + offsets[j, 2], layer_of_offset[j], inv_res, max_val,
+                                     table, coarse_val, coarse_brick, bricks)
 
 
 @jit_inline
@@ -174,15 +170,12 @@ def segment_blocked(start: np.ndarray, end: np.ndarray, inv_res: float, max_val:
     return False
 
 
-@jit
+@jit_noalloc
 def _blocked_kernel(starts, ends, inv_res, max_val, tshift, occ_thres, table, coarse_val,
-                    coarse_brick, bricks):
-    out = np.empty(starts.shape[0], dtype=np.bool_)
-    scratch = np.empty((5, 3))
+                    coarse_brick, bricks, scratch, out):
     for i in range(starts.shape[0]):
         out[i] = segment_blocked(starts[i], ends[i], inv_res, max_val, tshift, occ_thres, table, coarse_val,
                                  coarse_brick, bricks, scratch)
-    return out
 
 
 @jit
@@ -329,18 +322,21 @@ class CompiledBackend(Backend):
             raise ValueError(f"depth {depth} was not compiled (have {self.depths})")
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         layer = np.array([self._layer_of_depth[depth]], dtype=np.int64)
-        return _sample_kernel(points, np.zeros((1, 3)), layer, self.info.inv_res, self.info.max_val,
-                              *self._arrays())[:, 0]
+        return self.sample(points, np.zeros((1, 3)), layer)[:, 0]
 
     def sample(self, positions: np.ndarray, offsets: np.ndarray, layer_of_offset: np.ndarray) -> np.ndarray:
-        return _sample_kernel(np.ascontiguousarray(positions, dtype=np.float64), offsets, layer_of_offset,
-                              self.info.inv_res, self.info.max_val, *self._arrays())
+        positions = np.ascontiguousarray(positions, dtype=np.float64)
+        out = np.empty((len(positions), len(offsets)), dtype=np.float32)
+        _sample_kernel(positions, offsets, layer_of_offset, self.info.inv_res, self.info.max_val, *self._arrays(), out)
+        return out
 
     def blocked(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         info = self.info
-        return _blocked_kernel(np.ascontiguousarray(starts, dtype=np.float64), np.ascontiguousarray(ends, dtype=np.float64),
-                               info.inv_res, info.max_val, info.tree_depth - self.depths[0],
-                               info.occ_thres_log, *self._arrays())
+        starts, ends = np.ascontiguousarray(starts, dtype=np.float64), np.ascontiguousarray(ends, dtype=np.float64)
+        out = np.empty(len(starts), dtype=bool)
+        _blocked_kernel(starts, ends, info.inv_res, info.max_val, info.tree_depth - self.depths[0],
+                        info.occ_thres_log, *self._arrays(), np.empty((5, 3)), out)
+        return out
 
     @property
     def nbytes(self) -> int:

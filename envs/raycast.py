@@ -16,8 +16,14 @@ import numpy as np
 # numba is a well-kept JIT compiler for numeric Python; cache=True keeps the machine code
 # on disk so that only the first import on a machine pays for compilation.
 jit = numba.njit(cache=True, nogil=True)
-# Small helpers called per voxel are inlined: a call that passes arrays costs reference counting.
+# Small helpers called per voxel are inlined: a real call passes every array as a dozen
+# scalars, which costs more than the helper's work.
 jit_inline = numba.njit(cache=True, nogil=True, inline="always")
+# The per-step kernels allocate nothing (their callers pass every array) and run without
+# numba's runtime: with it, each inlined helper that takes arrays increfs and decrefs them,
+# atomics numba does not prune across the helper's branches, which made one voxel read
+# cost ~50 ns instead of ~2 ns.
+jit_noalloc = numba.njit(cache=True, nogil=True, _nrt=False)
 
 
 @jit_inline

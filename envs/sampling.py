@@ -4,11 +4,14 @@ from the free, connected space of a map ("auto").
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
+import octomap
 from scipy import ndimage
 
+from envs.query import CompiledBackend
 from envs.world import OctreeWorld
 
 
@@ -37,9 +40,14 @@ class RangeSampler:
     def __init__(self, world: OctreeWorld, start_range: Any, goal_range: Any) -> None:
         self.start_range = checked_range(start_range, "start_range", world)
         self.goal_range = checked_range(goal_range, "goal_range", world)
+        # Start and goal in one draw: low + (high - low) * U[0, 1) is what rng.uniform
+        # computes, so this gives the same numbers as uniform(*start_range), uniform(*goal_range).
+        self._low = np.concatenate([self.start_range[0], self.goal_range[0]])
+        self._span = np.concatenate([self.start_range[1] - self.start_range[0], self.goal_range[1] - self.goal_range[0]])
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        return rng.uniform(*self.start_range), rng.uniform(*self.goal_range)
+        both = self._low + self._span * rng.random(6)
+        return both[:3], both[3:]
 
 
 def free_components(world: OctreeWorld) -> tuple[np.ndarray, np.ndarray]:
@@ -55,17 +63,26 @@ def free_components(world: OctreeWorld) -> tuple[np.ndarray, np.ndarray]:
     return centres, labels.reshape(-1)
 
 
+@functools.lru_cache(maxsize=8)
+def _largest_free_component(tree: octomap.OcTree, depth: int, backend: str) -> np.ndarray:
+    """Voxel centres of the largest free component; cached, since every env on a map needs it."""
+    centres, labels = free_components(OctreeWorld(tree, depth, 0, backend))
+    if labels.max() == 0:
+        raise ValueError("map has no free known space at the query depth to sample start and goal from")
+    largest = np.argmax(np.bincount(labels)[1:]) + 1
+    cells = centres[labels == largest]
+    cells.flags.writeable = False  # shared by every sampler on this map
+    return cells
+
+
 class FreeSpaceSampler:
     """Start and goal at voxel centres of the largest free component, ``min_distance`` apart."""
 
     def __init__(self, world: OctreeWorld, min_distance: float = 0.0) -> None:
         if not np.isfinite(min_distance) or min_distance < 0:
             raise ValueError(f"min_distance must be >= 0, got {min_distance!r}")
-        centres, labels = free_components(world)
-        if labels.max() == 0:
-            raise ValueError("map has no free known space at the query depth to sample start and goal from")
-        largest = np.argmax(np.bincount(labels)[1:]) + 1
-        self.cells = centres[labels == largest]
+        backend = "compiled" if isinstance(world.backend, CompiledBackend) else "octomap"
+        self.cells = _largest_free_component(world.tree, world.depth, backend)
         self.min_distance = float(min_distance)
         extent = self.cells.max(axis=0) - self.cells.min(axis=0)
         if np.linalg.norm(extent) < self.min_distance:
@@ -74,6 +91,8 @@ class FreeSpaceSampler:
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         while True:  # a start with no far-enough goal is redrawn (rare: only at the middle)
             start = self.cells[rng.integers(len(self.cells))]
+            if self.min_distance == 0:  # every cell is far enough: skip the distances, same draws
+                return start.copy(), self.cells[rng.integers(len(self.cells))].copy()
             far = np.flatnonzero(np.linalg.norm(self.cells - start, axis=1) >= self.min_distance)
             if len(far):
                 return start.copy(), self.cells[far[rng.integers(len(far))]].copy()

@@ -13,7 +13,9 @@ Agent state is one (4, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (
 goal frozen at reset, goal frame ``thesis``) and ``STEP`` (the last step taken, 0 after a
 collision). Per-agent step results are two arrays: ``values`` (2, n) float64 = (reward,
 distance) and ``flags`` (3, n) bool = (terminated, success, collision), whose rows are
-contiguous views.
+contiguous views. Actions and the observation outputs (observation (n, m), achieved and
+desired goal (n, 3)) may come with or without their batch axis (C-contiguous either way),
+so that a single env passes its own (m,) and (3,) arrays.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from envs.query import point_lookup, segment_blocked
-from envs.raycast import jit, jit_inline
+from envs.raycast import jit, jit_inline, jit_noalloc
 
 POS, GOAL, FROZEN, STEP = 0, 1, 2, 3
 REWARD, DISTANCE = 0, 1
@@ -122,62 +124,72 @@ def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
     flags[TERMINATED, i] = flags[SUCCESS, i] = flags[COLLISION, i] = False
 
 
-@jit
+@jit_inline
+def _observe_compiled(i: int, state: np.ndarray, discrete: bool, offsets: np.ndarray, layer_of_offset: np.ndarray,
+                      inv_res: float, max_val: int, occ_thres: float, table: np.ndarray, coarse_val: np.ndarray,
+                      coarse_brick: np.ndarray, bricks: np.ndarray, observation: np.ndarray) -> None:
+    """Agent i's observation row, read from the compiled backend."""
+    for j in range(offsets.shape[0]):
+        logodds = point_lookup(state[POS, i, 0] + offsets[j, 0], state[POS, i, 1] + offsets[j, 1],
+                               state[POS, i, 2] + offsets[j, 2], layer_of_offset[j], inv_res, max_val, table,
+                               coarse_val, coarse_brick, bricks)
+        observation[i, j] = _observation_value(logodds, discrete, occ_thres)
+
+
+@jit_noalloc
 def compiled_step(active, state, actions, step_size, threshold, dense, frame, end_on_collision, discrete,
                   bounds, offsets, layer_of_offset, inv_res, max_val, tshift, occ_thres, table, coarse_val,
-                  coarse_brick, bricks, observation, achieved, desired, values, flags):
+                  coarse_brick, bricks, observation, achieved, desired, values, flags, scratch):
     """One step of every active agent on the compiled backend: move, collide, reward, observe.
 
-    Writes the outputs (observation rows of inactive agents are left as they are) and
-    returns False, before changing anything, if an action is not finite.
+    ``actions`` is any C-contiguous float64 array of n * 3 values; ``scratch`` is (7, 3)
+    float64. Writes the outputs (observation rows of inactive agents are left as they are)
+    and returns False, before changing anything, if an action is not finite.
     """
     n = state.shape[1]
+    actions = actions.reshape((n, 3))
+    observation = observation.reshape((n, offsets.shape[0]))
+    achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     for i in range(n):
         for a in range(3):
-            if active[i] and not np.isfinite(actions[i, a]):
+            if not np.isfinite(actions[i, a]):
                 return False
-    act, target, point, scratch = np.empty(3), np.empty(3), np.empty(3), np.empty((5, 3))
+    dda, act, target = scratch[:5], scratch[5], scratch[6]
     for i in range(n):
         if not active[i]:
             _idle(i, values, flags)
             continue
         _clip_target(i, state, actions, step_size, act, target)
         collided = not (_inside(state[POS, i], bounds) and _inside(target, bounds)) or segment_blocked(
-            state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks,
-            scratch)
+            state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda)
         _finish_move(i, collided, act, target, state, step_size, threshold, dense, frame, end_on_collision,
                      achieved, desired, values, flags)
-        for j in range(offsets.shape[0]):
-            for a in range(3):
-                point[a] = state[POS, i, a] + offsets[j, a]
-            logodds = point_lookup(point, layer_of_offset[j], inv_res, max_val, table, coarse_val,
-                                    coarse_brick, bricks)
-            observation[i, j] = _observation_value(logodds, discrete, occ_thres)
+        _observe_compiled(i, state, discrete, offsets, layer_of_offset, inv_res, max_val, occ_thres, table,
+                          coarse_val, coarse_brick, bricks, observation)
     return True
 
 
-@jit
+@jit_noalloc
 def compiled_observe(indices, state, frame, step_size, discrete, offsets, layer_of_offset, inv_res, max_val,
                      occ_thres, table, coarse_val, coarse_brick, bricks, observation, achieved, desired):
     """The observation and goals of agents ``indices`` on the compiled backend (after a reset)."""
-    point = np.empty(3)
+    n = state.shape[1]
+    observation = observation.reshape((n, offsets.shape[0]))
+    achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     for i in indices:
         _write_goals(i, state, frame, step_size, achieved, desired)
-        for j in range(offsets.shape[0]):
-            for a in range(3):
-                point[a] = state[POS, i, a] + offsets[j, a]
-            logodds = point_lookup(point, layer_of_offset[j], inv_res, max_val, table, coarse_val,
-                                    coarse_brick, bricks)
-            observation[i, j] = _observation_value(logodds, discrete, occ_thres)
+        _observe_compiled(i, state, discrete, offsets, layer_of_offset, inv_res, max_val, occ_thres, table,
+                          coarse_val, coarse_brick, bricks, observation)
 
 
 @jit
 def clip_targets(active, state, actions, step_size):
     """Octomap backend, before its collision queries: (clipped actions, targets), or None if not finite."""
     n = state.shape[1]
+    actions = actions.reshape((n, 3))
     for i in range(n):
         for a in range(3):
-            if active[i] and not np.isfinite(actions[i, a]):
+            if not np.isfinite(actions[i, a]):
                 return None
     acts, targets = np.zeros((n, 3)), np.zeros((n, 3))
     for i in range(n):
@@ -190,7 +202,9 @@ def clip_targets(active, state, actions, step_size):
 def finish_moves(active, collided, acts, targets, state, step_size, threshold, dense, frame, end_on_collision,
                  achieved, desired, values, flags):
     """Octomap backend, after its collision queries: the rest of ``compiled_step`` but the observation."""
-    for i in range(state.shape[1]):
+    n = state.shape[1]
+    achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
+    for i in range(n):
         if active[i]:
             _finish_move(i, collided[i], acts[i], targets[i], state, step_size, threshold, dense, frame,
                          end_on_collision, achieved, desired, values, flags)
@@ -209,6 +223,8 @@ def observation_values(logodds, discrete, threshold, indices, observation):
 @jit
 def write_goals(indices, state, frame, step_size, achieved, desired):
     """Achieved and desired goals of agents ``indices`` (octomap backend, after a reset)."""
+    n = state.shape[1]
+    achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     for i in indices:
         _write_goals(i, state, frame, step_size, achieved, desired)
 

@@ -14,6 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from envs.navigation import NavigationTask
+from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SUCCESS, TERMINATED
 
 
 class OctreeVectorEnv(VectorEnv):
@@ -42,23 +43,33 @@ class OctreeVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.max_step_size = self.task.max_step_size
         n = self.num_envs
-        self.positions, self.goals = np.zeros((n, 3)), np.zeros((n, 3))
-        self._frozen, self._steps = np.zeros((n, 3)), np.zeros((n, 3))
+        self._state = self.task.new_state(n)
+        self._values, self._flags = self.task.new_results(n)
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._rngs: list[np.random.Generator | None] = [None] * n
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) float64 positions (a view of the state: it changes in place)."""
+        return self._state[POS]
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(n, 3) float64 goals (a view of the state)."""
+        return self._state[GOAL]
 
     def _reset_envs(self, indices: np.ndarray) -> None:
         for i in indices:
             if self._rngs[i] is None:  # like Env.reset(seed=None) on a fresh env
                 self._rngs[i], _ = seeding.np_random(None)
-            self.positions[i], self.goals[i], self._frozen[i] = self.task.reset_one(self._rngs[i])
-        self._steps[indices] = 0.0
+            self.task.reset_agent(self._state, i, self._rngs[i])
         self._elapsed[indices] = 0
         self._autoreset[indices] = False
 
-    def _observe(self) -> dict[str, np.ndarray]:
-        return self.task.observe(self.positions, self.goals, self._steps, self._frozen)
+    @staticmethod
+    def _as_dict(obs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+        return dict(zip(("observation", "achieved_goal", "desired_goal"), obs))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         n = self.num_envs
@@ -77,38 +88,29 @@ class OctreeVectorEnv(VectorEnv):
             if s is not None and mask[i]:
                 self._rngs[i], _ = seeding.np_random(s)
         self._reset_envs(np.flatnonzero(mask))
-        return self._observe(), {}
+        return self._as_dict(self.task.observe(self._state, np.arange(n))), {}
 
     def step(self, actions: Any):
         n = self.num_envs
-        actions = self.task.check_actions(actions, n)
-        rewards = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        info = {key: np.zeros(n, dtype=dtype) for key, dtype in
-                (("is_success", bool), ("collision", bool), ("distance", np.float64))}
         # NEXT_STEP: agents whose episode ended last step reset now instead of moving.
         pending = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
-        active = np.flatnonzero(~pending)
-        if len(active):
-            positions, steps, r, term, step_info = self.task.move(
-                self.positions[active], self.goals[active], self._frozen[active], actions[active])
-            self.positions[active], self._steps[active] = positions, steps
-            rewards[active], terminated[active] = r, term
-            for key, value in step_info.items():
-                info[key][active] = value
-            self._elapsed[active] += 1
-            if self.max_episode_steps is not None:
-                truncated[active] = self._elapsed[active] >= self.max_episode_steps
+        active = ~pending
+        values, flags = self._values, self._flags
+        obs = self.task.step(self._state, actions, active, values, flags)
+        # Copies where returned as they are: the result buffers are rewritten by the next step.
+        rewards, terminated = values[REWARD].copy(), flags[TERMINATED].copy()
+        info = {"is_success": flags[SUCCESS], "collision": flags[COLLISION], "distance": values[DISTANCE]}
+        self._elapsed += active
+        truncated = active & (self._elapsed >= self.max_episode_steps) if self.max_episode_steps is not None \
+            else np.zeros(n, dtype=bool)
         infos: dict[str, Any] = {}
         done = terminated | truncated
-        shown = ~pending
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
-            ended = np.flatnonzero(done)
-            final = self._observe()
+        shown = active
+        ended = np.flatnonzero(done) if self.autoreset_mode == AutoresetMode.SAME_STEP else np.zeros(0, dtype=np.int64)
+        if len(ended):
             final_obs = np.full(n, None, dtype=object)
-            for i in ended:
-                final_obs[i] = {key: value[i] for key, value in final.items()}
+            for i in ended:  # copies: the rows are overwritten by the reset's observation below
+                final_obs[i] = {key: value[i].copy() for key, value in self._as_dict(obs).items()}
             infos["final_obs"], infos["_final_obs"] = final_obs, done.copy()
             infos["final_info"] = {}
             for key, value in info.items():
@@ -120,11 +122,15 @@ class OctreeVectorEnv(VectorEnv):
             if shown.any():  # SyncVectorEnv has no key at all when no env reported it
                 infos[key] = np.where(shown, value, np.zeros_like(value))
                 infos[f"_{key}"] = shown.copy()
-        if pending.any():
-            self._reset_envs(np.flatnonzero(pending))
+        restarted = np.flatnonzero(pending)
+        self._reset_envs(restarted)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = done
-        return self._observe(), rewards, terminated, truncated, infos
+        # The observation of a restarted agent is its new episode's first one.
+        restarted = np.concatenate([ended, restarted])
+        if len(restarted):
+            self.task.observe(self._state, restarted, obs)
+        return self._as_dict(obs), rewards, terminated, truncated, infos
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Batched reward, as ``OctreeEnv.compute_reward``."""

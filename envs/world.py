@@ -13,6 +13,7 @@ import numpy as np
 import octomap
 
 from envs.query import make_backend
+from envs.step import observation_values
 
 # The thesis's order: product((0, -1, 1), repeat=3) without the leading (0, 0, 0).
 DIRECTIONS = np.array(list(itertools.product((0, -1, 1), repeat=3))[1:], dtype=np.float64)
@@ -53,13 +54,10 @@ class OctreeWorld:
     def observe(self, positions: np.ndarray, observation_type: str) -> np.ndarray:
         """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node."""
         logodds = self.backend.sample(positions, self.offsets, self.offset_layer)
-        unknown = np.isnan(logodds)
-        if observation_type == "continuous":
-            # OctoMap's probability(): 1 - 1 / (1 + exp(logodds)), in double.
-            values = 1.0 - 1.0 / (1.0 + np.exp(logodds.astype(np.float64)))
-        else:
-            values = (logodds >= self.occupancy_threshold_log).astype(np.float64)
-        return np.where(unknown, 1.0, values).astype(np.float32)
+        out = np.empty(logodds.shape, dtype=np.float32)
+        observation_values(logodds, observation_type == "discrete", self.occupancy_threshold_log,
+                           np.arange(len(logodds)), out)
+        return out
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """(n,) bool: inside the map's metric bounds."""

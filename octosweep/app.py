@@ -43,12 +43,10 @@ def train_app(cfg: DictConfig) -> float:
     """Train (or skip, or resume) the run ``cfg`` describes; return its objective."""
     validate(cfg)
     run_dir = RunDir(HydraConfig.get().runtime.output_dir)
-    if mpi_run.maybe_relaunch(cfg):
-        return finished_objective(run_dir)
     if run_dir.result() is not None:
         log.info("%s is finished; skipping it", run_dir.path)
-        return finished_objective(run_dir)
-    train(cfg, run_dir)
+    elif not mpi_run.maybe_relaunch(cfg):  # the ranks train it, or this process does
+        train(cfg, run_dir)
     return finished_objective(run_dir)
 
 

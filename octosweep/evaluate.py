@@ -8,6 +8,7 @@ Run at the end of training, or on a finished run directory:
 
 from __future__ import annotations
 
+import argparse
 import sys
 from typing import Any
 
@@ -80,19 +81,22 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m octosweep.evaluate run_dir=DIR [episodes=N]``."""
     from octosweep.app import load_trained
 
-    args = dict(a.split("=", 1) for a in (sys.argv[1:] if argv is None else argv) if "=" in a)
-    if "-h" in (argv or sys.argv[1:]) or "--help" in (argv or sys.argv[1:]) or "run_dir" not in args:
-        print(__doc__.strip())
-        return 0 if "run_dir" in args else 2
+    parser = argparse.ArgumentParser(prog="python -m octosweep.evaluate", description=__doc__.strip().splitlines()[0],
+                                     epilog="arguments: run_dir=DIR (required), episodes=N (default: the task's)")
+    parser.add_argument("settings", nargs="*", metavar="KEY=VALUE")
+    settings = dict(s.partition("=")[::2] for s in parser.parse_args(argv).settings)
+    unknown = set(settings) - {"run_dir", "episodes"}
+    if unknown or "run_dir" not in settings:
+        parser.error(f"unknown setting {sorted(unknown)[0]!r}" if unknown else "run_dir=DIR is required")
     try:
-        run_dir = RunDir(args["run_dir"])
+        run_dir = RunDir(settings["run_dir"])
         cfg, trainer = load_trained(run_dir)
-        episodes = int(args["episodes"]) if "episodes" in args else None
+        episodes = int(settings["episodes"]) if "episodes" in settings else None
         success = write_episodes(run_dir, trainer.agent, cfg, cfg.seed, episodes)
     except (ValueError, FileNotFoundError) as error:
-        print(f"octosweep.evaluate: {error}", file=sys.stderr)
+        print(f"octosweep.evaluate: error: {error}", file=sys.stderr)
         return 2
-    print(f"{run_dir.path}: success rate {success:.3f}, episodes in {run_dir.path / 'episodes.parquet'}")
+    print(f"{run_dir.path}: success rate {success:.3f} over the episodes in {run_dir.path / 'episodes.parquet'}")
     return 0
 
 

@@ -92,3 +92,44 @@ def test_compiled_memory_is_bounded_on_geb079():
     # A dense float32 grid over the bounding box would take 4 bytes per finest voxel.
     dense = np.prod((np.array(tree.getMetricMax()) - np.array(tree.getMetricMin())) / tree.getResolution()) * 4
     assert backend.nbytes < dense
+
+
+@pytest.mark.parametrize("task_id, goal_frame", [
+    ("octree/WallNear-v0", "thesis"),
+    ("octree/RandomDirectionDenseDiscrete-v0", "relative"),
+    ("octree/Office-v0", "absolute"),
+])
+def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame):
+    """The compiled backend's one-kernel step gives exactly the octomap backend's results."""
+    import gymnasium as gym
+
+    runs = []
+    for backend in ("compiled", "octomap"):
+        env = gym.make(task_id, backend=backend, goal_frame=goal_frame, end_on_collision=True)
+        rng = np.random.default_rng(4)
+        obs, _ = env.reset(seed=9)
+        trace = [obs]
+        for _ in range(60):
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-1.2, 1.2, 3).astype(np.float32))
+            trace.append((obs, reward, terminated, truncated, info, env.unwrapped.position))
+            if terminated or truncated:
+                trace.append(env.reset()[0])
+        runs.append(trace)
+    for a, b in zip(*runs):
+        for x, y in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
+            if isinstance(x, dict):
+                assert x.keys() == y.keys()
+                for key in x:
+                    np.testing.assert_array_equal(x[key], y[key])
+            else:
+                np.testing.assert_array_equal(x, y)
+
+
+def test_single_env_returns_new_arrays_every_step():
+    env = envs.OctreeEnv(map=ROOM, start_range=[-7.5, 0, 0], goal_range=[7.5, 0, 0])
+    first, _ = env.reset(seed=0)
+    kept = {key: value.copy() for key, value in first.items()}
+    second, *_ = env.step(np.array([0.5, 0.0, 0.0]))
+    for key in first:
+        assert first[key] is not second[key]
+        np.testing.assert_array_equal(first[key], kept[key])  # the step did not write into old arrays

@@ -115,3 +115,21 @@ def test_bad_values_get_one_line_errors(tmp_path, override, message):
     assert proc.returncode != 0
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_evaluate_command_on_a_finished_run(tmp_path, tiny):
+    run = tmp_path / "run"
+    run_app(*tiny, "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
+    assert not (run / "episodes.parquet").exists()
+    proc = subprocess.run([sys.executable, "-m", "octosweep.evaluate", f"run_dir={run}", "episodes=5"],
+                          cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    episodes = pd.read_parquet(run / "episodes.parquet")
+    assert episodes.episode.nunique() == 5
+    evaluation = json.loads((run / "evaluation.json").read_text())
+    assert evaluation["n_episodes"] == 5
+    assert evaluation["success_rate"] == episodes.groupby("episode").success.any().mean()
+
+    bad = subprocess.run([sys.executable, "-m", "octosweep.evaluate", f"run_dir={tmp_path / 'none'}"],
+                         cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "not a run directory" in bad.stderr and "Traceback" not in bad.stderr

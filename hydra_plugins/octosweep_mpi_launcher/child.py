@@ -17,10 +17,15 @@ from hydra.core.utils import JobReturn
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+JOB_RETURN_CALLBACK = "octosweep_job_return"
+
 # Hydra settings that belong to the process that starts the children, not to a child: a
-# child is a plain single run in the directory it is given.
+# child is a plain single run in the directory it is given. The JobReturn callback too: the
+# launcher gives it to the job it starts, and if that job passed it on to its MPI ranks, a
+# failing rank's own JobReturn could overwrite the job's in the same file.
 PARENT_ONLY_KEYS = ("hydra.mode", "hydra/launcher", "hydra.launcher", "hydra/sweeper", "hydra.sweeper",
-                    "hydra.run", "hydra.sweep", "hydra.output_subdir", "hydra.job.num", "hydra.job.id")
+                    "hydra.run", "hydra.sweep", "hydra.output_subdir", "hydra.job.num", "hydra.job.id",
+                    f"hydra.callbacks.{JOB_RETURN_CALLBACK}")
 
 RETURN_FILE = Path(".launcher") / "job_return.pkl"
 

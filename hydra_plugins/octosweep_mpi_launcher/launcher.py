@@ -27,6 +27,7 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hydra_plugins.octosweep_mpi_launcher.child import (
+    JOB_RETURN_CALLBACK,
     RETURN_FILE,
     SaveJobReturn,
     app_command,
@@ -152,6 +153,6 @@ class MpiLauncher(Launcher):
             HydraConfig.instance().cfg = previous
         args = child_overrides(overrides, self.config.hydra.overrides.hydra, run_dir)
         command = [sys.executable, *app_command(self.app_module), *args, f"hydra.job.num={idx}",
-                   callback_override("octosweep_job_return", SaveJobReturn)]
+                   callback_override(JOB_RETURN_CALLBACK, SaveJobReturn)]
         ranks = int(OmegaConf.select(config, "mpi.ranks", default=1))
         return ChildJob(idx, overrides, run_dir, command, ranks)
