@@ -1,10 +1,14 @@
 """Environment speed: single-env steps/s per backend and batched steps/s per N, every task.
 
-Run ``python -m benchmarks.envs``. Prints a table and writes ``reports/bench/envs.json``:
-records {task, backend, num_envs, steps_per_s} (num_envs 0 = the single env from
-``gymnasium.make``), the compiled form's memory for geb079 at depth 16, and the two
-target ratios. Each measurement runs for a fixed wall-clock budget, not a step count, so
-the slow octomap backend takes as long as the fast one.
+Run ``python -m benchmarks.envs`` (``taskset -c 1 python -m benchmarks.envs`` for "one
+core"). Prints a table and writes ``reports/bench/envs.json``: records {task, backend,
+num_envs, steps_per_s} (num_envs 0 = the single env from ``gymnasium.make``), the compiled
+form's memory for geb079 at depth 16, and the two target ratios. Each measurement runs
+for a fixed wall-clock budget, not a step count, so the slow octomap backend takes as
+long as the fast one; the budget is split into rounds and the fastest round counts, so
+that other processes on the machine disturb the numbers less. Every env steps once
+before timing, so that numba's compilation (cached on disk after the first run) is not
+timed.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -22,6 +27,12 @@ import envs
 from envs.query import make_backend
 
 BATCH_SIZES = (1, 64, 1024, 4096)
+ROUNDS = 3
+
+
+def _best_rate(run_round: Callable[[float], tuple[int, float]], budget_s: float) -> float:
+    """Steps/s of the fastest of ``ROUNDS`` rounds; ``run_round(seconds)`` returns (steps, elapsed)."""
+    return max(steps / elapsed for steps, elapsed in (run_round(budget_s / ROUNDS) for _ in range(ROUNDS)))
 
 
 def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
@@ -30,13 +41,19 @@ def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
     actions = np.random.default_rng(0).uniform(-1, 1, (4096, 3)).astype(np.float32)
     env.step(actions[-1])  # warm-up: the first call may compile a kernel
     env.reset(seed=0)
-    steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < budget_s or steps < 10:
-        _, _, terminated, truncated, _ = env.step(actions[steps % len(actions)])
-        if terminated or truncated:
-            env.reset()
-        steps += 1
-    return steps / (time.perf_counter() - start)
+    steps = 0
+
+    def run_round(seconds: float) -> tuple[int, float]:
+        nonlocal steps
+        first, start = steps, time.perf_counter()
+        while time.perf_counter() - start < seconds or steps - first < 10:
+            _, _, terminated, truncated, _ = env.step(actions[steps % len(actions)])
+            if terminated or truncated:
+                env.reset()
+            steps += 1
+        return steps - first, time.perf_counter() - start
+
+    return _best_rate(run_round, budget_s)
 
 
 def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float) -> float:
@@ -44,11 +61,17 @@ def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float) -> float:
     vec.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (8, num_envs, 3)).astype(np.float32)
     vec.step(actions[0])  # warm-up (first call of each kernel shape)
-    steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < budget_s or steps < 3:
-        vec.step(actions[steps % len(actions)])
-        steps += 1
-    return steps * num_envs / (time.perf_counter() - start)
+    steps = 0
+
+    def run_round(seconds: float) -> tuple[int, float]:
+        nonlocal steps
+        first, start = steps, time.perf_counter()
+        while time.perf_counter() - start < seconds or steps - first < 3:
+            vec.step(actions[steps % len(actions)])
+            steps += 1
+        return (steps - first) * num_envs, time.perf_counter() - start
+
+    return _best_rate(run_round, budget_s)
 
 
 def main() -> None:
@@ -88,7 +111,8 @@ def main() -> None:
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     report = {"records": records, "memory": memory, "summary": summary, "budget_s": args.budget,
               "machine": {"python": platform.python_version(), "processor": platform.processor(),
-                          "cpu_count": os.cpu_count()}}
+                          "cpu_count": os.cpu_count(), "cpus_used": len(os.sched_getaffinity(0)),
+                          "load_average": os.getloadavg()}}
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(report, f, indent=2)

@@ -15,8 +15,8 @@ import octomap
 from envs.maps import MapSpec, resolve_map
 from envs.query import CompiledBackend
 from envs.sampling import FreeSpaceSampler, RangeSampler
-from envs.step import (FROZEN, GOAL, POS, STEP, clip_targets, compiled_observe, compiled_step, finish_moves,
-                       observation_values, rewards, write_goals)
+from envs.step import (POS, clip_targets, compiled_observe, compiled_step, finish_moves, pack_constants, rewards,
+                       start_episode, write_goals)
 from envs.world import OctreeWorld
 
 REWARD_TYPES = ("sparse", "dense")
@@ -90,19 +90,18 @@ class NavigationTask:
         """Arguments of the step kernels that never change, bound once."""
         world = self.world
         self._compiled = isinstance(world.backend, CompiledBackend)
-        self._task_args = (self.max_step_size, self.distance_threshold, self.reward_type == "dense",
-                           GOAL_FRAMES.index(self.goal_frame), self.end_on_collision)
-        self._discrete = self.observation_type == "discrete"
-        if self._compiled:
-            backend, info = world.backend, world.backend.info
-            self._map_args = (info.inv_res, info.max_val, info.tree_depth - world.depth, info.occ_thres_log,
-                              backend.table, backend.coarse_val, backend.coarse_brick, backend.bricks)
-            self._scratch = np.empty((7, 3))  # the step kernel's work space (it allocates nothing)
-            self._step_args = (*self._task_args, self._discrete, world.bounds, world.offsets, world.offset_layer,
-                               *self._map_args)
-            self._observe_args = (GOAL_FRAMES.index(self.goal_frame), self.max_step_size, self._discrete,
-                                  world.offsets, world.offset_layer, info.inv_res, info.max_val, info.occ_thres_log,
-                                  *self._map_args[4:])
+        task = (self.max_step_size, self.distance_threshold, self.reward_type == "dense",
+                GOAL_FRAMES.index(self.goal_frame), self.end_on_collision, self.observation_type == "discrete",
+                world.bounds)
+        if not self._compiled:
+            self._consts, self._codes = pack_constants(*task)
+            return
+        backend, info = world.backend, world.backend.info
+        self._consts, self._codes = pack_constants(*task, info.inv_res, info.max_val, info.tree_depth - world.depth,
+                                                   info.occ_thres_log)
+        self._map_args = (self._consts, self._codes, world.offsets, world.offset_layer, backend.table,
+                          backend.coarse_val, backend.coarse_brick, backend.bricks)
+        self._scratch = np.empty((7, 3))  # the step kernel's work space (it allocates nothing)
 
     def new_state(self, n: int) -> np.ndarray:
         """Zeroed state of n agents: (4, n, 3) float64, rows position, goal, frozen goal, last step."""
@@ -115,15 +114,14 @@ class NavigationTask:
     def reset_agent(self, state: np.ndarray, i: int, rng: np.random.Generator) -> None:
         """Start a new episode for agent i: start, goal and the frozen desired goal."""
         start, goal = self.sampler.sample(rng)
-        state[POS, i], state[GOAL, i] = start, goal
-        state[FROZEN, i] = (goal - start) / self.max_step_size
-        state[STEP, i] = 0.0
+        start_episode(state, i, start, goal, self._consts)
 
     def _outputs(self, n: int, squeeze: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh observation arrays (users keep what a step returns), without the batch axis if ``squeeze``."""
-        batch = () if squeeze else (n,)
-        return (np.empty(batch + (self.world.observation_size,), dtype=np.float32),
-                np.empty(batch + (3,), dtype=np.float32), np.empty(batch + (3,), dtype=np.float32))
+        m = self.world.observation_size
+        goal_shape = 3 if squeeze else (n, 3)
+        return (np.empty(m if squeeze else (n, m), dtype=np.float32), np.empty(goal_shape, dtype=np.float32),
+                np.empty(goal_shape, dtype=np.float32))
 
     def observe(self, state: np.ndarray, indices: np.ndarray, out: tuple[np.ndarray, ...] | None = None,
                 squeeze: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -133,17 +131,15 @@ class NavigationTask:
         """
         out = self._outputs(state.shape[1], squeeze) if out is None else out
         if self._compiled:
-            compiled_observe(indices, state, *self._observe_args, *out)
+            compiled_observe(indices, state, *self._map_args, *out)
         else:
-            write_goals(indices, state, GOAL_FRAMES.index(self.goal_frame), self.max_step_size, out[1], out[2])
+            write_goals(indices, state, self._consts, self._codes, out[1], out[2])
             self._octomap_observation(state, indices, out[0])
         return out
 
     def _octomap_observation(self, state: np.ndarray, indices: np.ndarray, observation: np.ndarray) -> None:
-        world = self.world
-        logodds = world.backend.sample(state[POS, indices], world.offsets, world.offset_layer)
-        observation_values(logodds, self._discrete, world.occupancy_threshold_log, indices,
-                           observation.reshape(state.shape[1], world.observation_size))
+        rows = observation.reshape(state.shape[1], self.world.observation_size)
+        rows[indices] = self.world.observe(state[POS, indices], self.observation_type)
 
     def step(self, state: np.ndarray, actions: Any, active: np.ndarray, values: np.ndarray, flags: np.ndarray,
              squeeze: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -159,17 +155,17 @@ class NavigationTask:
             raise ValueError(f"action must have shape {(n, 3) if n > 1 else (3,)}, got {np.shape(actions)}")
         obs = self._outputs(n, squeeze)
         if self._compiled:
-            if not compiled_step(active, state, array, *self._step_args, *obs, values, flags, self._scratch):
+            if not compiled_step(active, state, array, *self._map_args, *obs, values, flags, self._scratch):
                 raise ValueError("action must be finite")
             return obs
-        clipped = clip_targets(active, state, array, self.max_step_size)
+        clipped = clip_targets(active, state, array, self._consts)
         if clipped is None:
             raise ValueError("action must be finite")
         acts, targets = clipped
         moving = np.flatnonzero(active)
         collided = np.zeros(n, dtype=bool)
         collided[moving] = self.world.collides(state[POS, moving], targets[moving])
-        finish_moves(active, collided, acts, targets, state, *self._task_args, obs[1], obs[2], values, flags)
+        finish_moves(active, collided, acts, targets, state, self._consts, self._codes, obs[1], obs[2], values, flags)
         self._octomap_observation(state, moving, obs[0])
         return obs
 
@@ -178,6 +174,5 @@ class NavigationTask:
         achieved, desired = np.broadcast_arrays(np.asarray(achieved_goal, dtype=np.float64),
                                                 np.asarray(desired_goal, dtype=np.float64))
         out = rewards(np.ascontiguousarray(achieved.reshape(-1, 3)), np.ascontiguousarray(desired.reshape(-1, 3)),
-                      self.max_step_size, self.distance_threshold, self.reward_type == "dense",
-                      GOAL_FRAMES.index(self.goal_frame))
+                      self._consts, self._codes)
         return out[0] if achieved.ndim == 1 else out.reshape(achieved.shape[:-1])

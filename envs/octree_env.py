@@ -9,7 +9,7 @@ import numpy as np
 
 from envs.maps import MapSpec
 from envs.navigation import NavigationTask
-from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SUCCESS, TERMINATED
+from envs.step import GOAL, POS
 
 
 class OctreeEnv(gym.Env):
@@ -70,12 +70,12 @@ class OctreeEnv(gym.Env):
 
     def step(self, action: Any):
         # The hot path of single-env training: one kernel call and a few conversions.
-        values, flags = self._values, self._flags
-        observation, achieved, desired = self.task.step(self._state, action, self._active, values, flags, squeeze=True)
+        observation, achieved, desired = self.task.step(self._state, action, self._active, self._values, self._flags,
+                                                        squeeze=True)
+        reward, distance = self._values[:, 0].tolist()  # rows REWARD, DISTANCE
+        terminated, success, collision = self._flags[:, 0].tolist()  # rows TERMINATED, SUCCESS, COLLISION
         obs = {"observation": observation, "achieved_goal": achieved, "desired_goal": desired}
-        info = {"is_success": bool(flags[SUCCESS, 0]), "collision": bool(flags[COLLISION, 0]),
-                "distance": float(values[DISTANCE, 0])}
-        return obs, float(values[REWARD, 0]), bool(flags[TERMINATED, 0]), False, info
+        return obs, reward, terminated, False, {"is_success": success, "collision": collision, "distance": distance}
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Batched reward (HER relabelling calls this with arrays of goals)."""

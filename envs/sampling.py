@@ -43,7 +43,8 @@ class RangeSampler:
         # Start and goal in one draw: low + (high - low) * U[0, 1) is what rng.uniform
         # computes, so this gives the same numbers as uniform(*start_range), uniform(*goal_range).
         self._low = np.concatenate([self.start_range[0], self.goal_range[0]])
-        self._span = np.concatenate([self.start_range[1] - self.start_range[0], self.goal_range[1] - self.goal_range[0]])
+        self._span = np.concatenate([self.start_range[1] - self.start_range[0],
+                                     self.goal_range[1] - self.goal_range[0]])
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         both = self._low + self._span * rng.random(6)

@@ -4,9 +4,9 @@ Each piece (clipping an action into a target, finishing a move once its collisio
 known, a reward, an observation value, the goal frames) is one inline function. The
 compiled backend runs them, together with its voxel reads, as ONE kernel per step
 (``compiled_step``), so a step costs one call from Python whatever the batch size. The
-octomap backend cannot be called from numba: it runs the same pieces as three small
-kernels around its OctoMap queries (``clip_targets``, ``finish_moves``,
-``observation_values``). Both backends, and any batch size, therefore compute the same
+octomap backend cannot be called from numba: it runs the same pieces as small kernels
+around its OctoMap queries (``clip_targets``, ``finish_moves``, ``observation_values``,
+``write_goals``). Both backends, and any batch size, therefore compute the same
 numbers with the same floating-point operations.
 
 Agent state is one (4, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
@@ -124,11 +124,35 @@ def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
     flags[TERMINATED, i] = flags[SUCCESS, i] = flags[COLLISION, i] = False
 
 
+# A task's constants travel as two small arrays: numba's dispatch costs ~50 ns per
+# argument, as much as the whole step of one agent, so a step call takes few of them.
+_STEP_SIZE, _THRESHOLD, _INV_RES, _OCC_THRES, _BOUNDS = 0, 1, 2, 3, 4  # float64 consts[4:10] = bounds
+_DENSE, _FRAME, _END_ON_COLLISION, _DISCRETE, _MAX_VAL, _TSHIFT = range(6)  # int64 codes
+
+
+def pack_constants(step_size: float, threshold: float, dense: bool, frame: int, end_on_collision: bool,
+                   discrete: bool, bounds: np.ndarray, inv_res: float = 0.0, max_val: int = 0, tshift: int = 0,
+                   occ_thres: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(consts, codes) for the kernels below; the map's key constants matter to the compiled backend only."""
+    # occ_thres is a float32; as a float64 it compares with float32 log-odds exactly as before.
+    consts = np.array([step_size, threshold, inv_res, occ_thres, *np.asarray(bounds, dtype=np.float64).ravel()])
+    codes = np.array([dense, frame, end_on_collision, discrete, max_val, tshift], dtype=np.int64)
+    return consts, codes
+
+
 @jit_inline
-def _observe_compiled(i: int, state: np.ndarray, discrete: bool, offsets: np.ndarray, layer_of_offset: np.ndarray,
-                      inv_res: float, max_val: int, occ_thres: float, table: np.ndarray, coarse_val: np.ndarray,
+def _task_constants(consts: np.ndarray, codes: np.ndarray) -> tuple:
+    """(step_size, threshold, dense, frame, end_on_collision) from the packed constants."""
+    return (consts[_STEP_SIZE], consts[_THRESHOLD], codes[_DENSE] != 0, codes[_FRAME],
+            codes[_END_ON_COLLISION] != 0)
+
+
+@jit_inline
+def _observe_compiled(i: int, state: np.ndarray, consts: np.ndarray, codes: np.ndarray, offsets: np.ndarray,
+                      layer_of_offset: np.ndarray, table: np.ndarray, coarse_val: np.ndarray,
                       coarse_brick: np.ndarray, bricks: np.ndarray, observation: np.ndarray) -> None:
     """Agent i's observation row, read from the compiled backend."""
+    inv_res, occ_thres, max_val, discrete = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL], codes[_DISCRETE] != 0
     for j in range(offsets.shape[0]):
         logodds = point_lookup(state[POS, i, 0] + offsets[j, 0], state[POS, i, 1] + offsets[j, 1],
                                state[POS, i, 2] + offsets[j, 2], layer_of_offset[j], inv_res, max_val, table,
@@ -137,9 +161,8 @@ def _observe_compiled(i: int, state: np.ndarray, discrete: bool, offsets: np.nda
 
 
 @jit_noalloc
-def compiled_step(active, state, actions, step_size, threshold, dense, frame, end_on_collision, discrete,
-                  bounds, offsets, layer_of_offset, inv_res, max_val, tshift, occ_thres, table, coarse_val,
-                  coarse_brick, bricks, observation, achieved, desired, values, flags, scratch):
+def compiled_step(active, state, actions, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick,
+                  bricks, observation, achieved, desired, values, flags, scratch):
     """One step of every active agent on the compiled backend: move, collide, reward, observe.
 
     ``actions`` is any C-contiguous float64 array of n * 3 values; ``scratch`` is (7, 3)
@@ -154,6 +177,9 @@ def compiled_step(active, state, actions, step_size, threshold, dense, frame, en
         for a in range(3):
             if not np.isfinite(actions[i, a]):
                 return False
+    step_size, threshold, dense, frame, end_on_collision = _task_constants(consts, codes)
+    bounds = consts[_BOUNDS:_BOUNDS + 6].reshape((2, 3))
+    inv_res, occ_thres, max_val, tshift = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL], codes[_TSHIFT]
     dda, act, target = scratch[:5], scratch[5], scratch[6]
     for i in range(n):
         if not active[i]:
@@ -164,26 +190,27 @@ def compiled_step(active, state, actions, step_size, threshold, dense, frame, en
             state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda)
         _finish_move(i, collided, act, target, state, step_size, threshold, dense, frame, end_on_collision,
                      achieved, desired, values, flags)
-        _observe_compiled(i, state, discrete, offsets, layer_of_offset, inv_res, max_val, occ_thres, table,
-                          coarse_val, coarse_brick, bricks, observation)
+        _observe_compiled(i, state, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick, bricks,
+                          observation)
     return True
 
 
 @jit_noalloc
-def compiled_observe(indices, state, frame, step_size, discrete, offsets, layer_of_offset, inv_res, max_val,
-                     occ_thres, table, coarse_val, coarse_brick, bricks, observation, achieved, desired):
+def compiled_observe(indices, state, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick,
+                     bricks, observation, achieved, desired):
     """The observation and goals of agents ``indices`` on the compiled backend (after a reset)."""
     n = state.shape[1]
     observation = observation.reshape((n, offsets.shape[0]))
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
+    frame, step_size = codes[_FRAME], consts[_STEP_SIZE]
     for i in indices:
         _write_goals(i, state, frame, step_size, achieved, desired)
-        _observe_compiled(i, state, discrete, offsets, layer_of_offset, inv_res, max_val, occ_thres, table,
-                          coarse_val, coarse_brick, bricks, observation)
+        _observe_compiled(i, state, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick, bricks,
+                          observation)
 
 
 @jit
-def clip_targets(active, state, actions, step_size):
+def clip_targets(active, state, actions, consts):
     """Octomap backend, before its collision queries: (clipped actions, targets), or None if not finite."""
     n = state.shape[1]
     actions = actions.reshape((n, 3))
@@ -194,16 +221,16 @@ def clip_targets(active, state, actions, step_size):
     acts, targets = np.zeros((n, 3)), np.zeros((n, 3))
     for i in range(n):
         if active[i]:
-            _clip_target(i, state, actions, step_size, acts[i], targets[i])
+            _clip_target(i, state, actions, consts[_STEP_SIZE], acts[i], targets[i])
     return acts, targets
 
 
 @jit
-def finish_moves(active, collided, acts, targets, state, step_size, threshold, dense, frame, end_on_collision,
-                 achieved, desired, values, flags):
+def finish_moves(active, collided, acts, targets, state, consts, codes, achieved, desired, values, flags):
     """Octomap backend, after its collision queries: the rest of ``compiled_step`` but the observation."""
     n = state.shape[1]
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
+    step_size, threshold, dense, frame, end_on_collision = _task_constants(consts, codes)
     for i in range(n):
         if active[i]:
             _finish_move(i, collided[i], acts[i], targets[i], state, step_size, threshold, dense, frame,
@@ -213,25 +240,37 @@ def finish_moves(active, collided, acts, targets, state, step_size, threshold, d
 
 
 @jit
-def observation_values(logodds, discrete, threshold, indices, observation):
-    """Rows ``indices`` of ``observation`` from the log-odds the octomap backend read (row k -> agent indices[k])."""
-    for k in range(indices.shape[0]):
+def observation_values(logodds, discrete, threshold):
+    """Observations from the (n, m) log-odds a backend read (``OctreeWorld.observe``), float32."""
+    out = np.empty(logodds.shape, dtype=np.float32)
+    for i in range(logodds.shape[0]):
         for j in range(logodds.shape[1]):
-            observation[indices[k], j] = _observation_value(logodds[k, j], discrete, threshold)
+            out[i, j] = _observation_value(logodds[i, j], discrete, threshold)
+    return out
 
 
 @jit
-def write_goals(indices, state, frame, step_size, achieved, desired):
+def write_goals(indices, state, consts, codes, achieved, desired):
     """Achieved and desired goals of agents ``indices`` (octomap backend, after a reset)."""
     n = state.shape[1]
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     for i in indices:
-        _write_goals(i, state, frame, step_size, achieved, desired)
+        _write_goals(i, state, codes[_FRAME], consts[_STEP_SIZE], achieved, desired)
+
+
+@jit_noalloc
+def start_episode(state, i, start, goal, consts):
+    """Agent i's state at the start of an episode; the thesis frame's desired goal is frozen here."""
+    for a in range(3):
+        state[POS, i, a], state[GOAL, i, a] = start[a], goal[a]
+        state[FROZEN, i, a] = (goal[a] - start[a]) / consts[_STEP_SIZE]
+        state[STEP, i, a] = 0.0
 
 
 @jit
-def rewards(achieved, desired, step_size, threshold, dense, frame):
+def rewards(achieved, desired, consts, codes):
     """``compute_reward`` on (k, 3) float64 goals: the reward a step gives, for any goals."""
+    step_size, threshold, dense, frame, _ = _task_constants(consts, codes)
     out = np.empty(achieved.shape[0])
     for k in range(achieved.shape[0]):
         out[k] = _reward(achieved[k, 0], achieved[k, 1], achieved[k, 2], desired[k, 0], desired[k, 1],

@@ -101,8 +101,9 @@ class OctreeVectorEnv(VectorEnv):
         rewards, terminated = values[REWARD].copy(), flags[TERMINATED].copy()
         info = {"is_success": flags[SUCCESS], "collision": flags[COLLISION], "distance": values[DISTANCE]}
         self._elapsed += active
-        truncated = active & (self._elapsed >= self.max_episode_steps) if self.max_episode_steps is not None \
-            else np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = active & (self._elapsed >= self.max_episode_steps)
         infos: dict[str, Any] = {}
         done = terminated | truncated
         shown = active
@@ -122,12 +123,12 @@ class OctreeVectorEnv(VectorEnv):
             if shown.any():  # SyncVectorEnv has no key at all when no env reported it
                 infos[key] = np.where(shown, value, np.zeros_like(value))
                 infos[f"_{key}"] = shown.copy()
-        restarted = np.flatnonzero(pending)
-        self._reset_envs(restarted)
+        waited = np.flatnonzero(pending)
+        self._reset_envs(waited)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = done
         # The observation of a restarted agent is its new episode's first one.
-        restarted = np.concatenate([ended, restarted])
+        restarted = np.concatenate([ended, waited])
         if len(restarted):
             self.task.observe(self._state, restarted, obs)
         return self._as_dict(obs), rewards, terminated, truncated, infos

@@ -54,10 +54,7 @@ class OctreeWorld:
     def observe(self, positions: np.ndarray, observation_type: str) -> np.ndarray:
         """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node."""
         logodds = self.backend.sample(positions, self.offsets, self.offset_layer)
-        out = np.empty(logodds.shape, dtype=np.float32)
-        observation_values(logodds, observation_type == "discrete", self.occupancy_threshold_log,
-                           np.arange(len(logodds)), out)
-        return out
+        return observation_values(logodds, observation_type == "discrete", self.occupancy_threshold_log)
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """(n,) bool: inside the map's metric bounds."""
