@@ -63,10 +63,13 @@ def bare_update_seconds(obs_dim: int, n_updates: int, batch: int = 256) -> float
 
 
 def pipeline_update_seconds(task: str, n_cycles: int) -> tuple[float, int, int]:
-    """Seconds per update of our pipeline, over one epoch after a warm-up epoch."""
+    """Seconds per update of our pipeline over one whole epoch (test rollouts included)."""
     cfg = compose(f"task={task}", f"protocol.n_cycles={n_cycles}")
     trainer = Trainer(cfg, LocalComm(), seed=0)
-    trainer.run_epoch()  # warm-up: fills the buffer, compiles the env's kernels
+    # Warm-up: one cycle's rollouts and batches (fills the buffer, loads the env's kernels).
+    trainer.rollout(trainer.train_env, reset_seed=0, train=True)
+    trainer.normalizer.sync(trainer.comm)
+    trainer.agent.train_batches(40, 256)
     updates, steps = trainer.agent._n_updates, trainer.env_steps
     start = time.perf_counter()
     trainer.run_epoch()
@@ -77,8 +80,8 @@ def pipeline_update_seconds(task: str, n_cycles: int) -> tuple[float, int, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=3, help="alternations of floor and pipeline")
-    parser.add_argument("--cycles", type=int, default=5, help="cycles per timed epoch (40 batches each)")
+    parser.add_argument("--repeats", type=int, default=2, help="alternations of floor and pipeline")
+    parser.add_argument("--cycles", type=int, default=50, help="cycles per timed epoch (40 batches each)")
     args = parser.parse_args()
     th.set_num_threads(1)
     records = []
@@ -86,7 +89,7 @@ def main() -> None:
         obs_dim = 26 + 3 + 3  # observation + achieved + desired goal (visual range 1)
         floor, ours = [], []
         for _ in range(args.repeats):
-            floor.append(bare_update_seconds(obs_dim, n_updates=40 * args.cycles))
+            floor.append(bare_update_seconds(obs_dim, n_updates=400))
             per_update, updates, env_steps = pipeline_update_seconds(task, args.cycles)
             ours.append(per_update)
         f, p = statistics.median(floor), statistics.median(ours)

@@ -26,10 +26,10 @@ from omegaconf import DictConfig
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.buffers import DictReplayBufferSamples
 from stable_baselines3.common.utils import obs_as_tensor, polyak_update
-from stable_baselines3.her import HerReplayBuffer
 
 from octosweep.distributed import Comm, LocalComm
 from octosweep.normalizer import ObsGoalNormalizer
+from octosweep.replay import FilledHerReplayBuffer
 
 
 @dataclass
@@ -77,7 +77,7 @@ class HERMixin:
     def act(self, obs: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
         """The policy's actions in [-1, 1] for a batch of raw observations."""
         normed = self.normalizer.normalize_obs(obs)
-        with th.no_grad():
+        with th.inference_mode():
             actions = self.policy._predict(obs_as_tensor(normed, self.device), deterministic=deterministic)
         return actions.cpu().numpy()
 
@@ -203,7 +203,7 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         batch_size=cfg.protocol.batch_size,
         tau=1.0 - agent.polyak,
         gamma=gamma,
-        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_class=FilledHerReplayBuffer,
         replay_buffer_kwargs=dict(n_sampled_goal=agent.replay_k, goal_selection_strategy="future"),
         policy_kwargs=dict(net_arch=[agent.hidden_size] * agent.n_hidden),
         seed=seed,

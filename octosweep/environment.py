@@ -67,16 +67,14 @@ class SB3VectorEnv(VecEnv):
         assert self._actions is not None, "step_async must come first"
         obs, rewards, terminated, truncated, infos = self.vector.step(self._actions)
         dones = terminated | truncated
-        final_obs = infos.get("final_obs")
-        final_info = infos.get("final_info", {})
-        per_env: list[dict[str, Any]] = []
-        for i in range(self.num_envs):
-            source = final_info if dones[i] and final_info else infos
-            info = {key: source[key][i] for key in ("is_success", "collision", "distance") if key in source}
-            if dones[i]:
-                info["terminal_observation"] = final_obs[i]  # gymnasium: an object array of dicts
-                info["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-            per_env.append(info)
+        # Only an episode's end carries information SB3 reads (this runs on every step).
+        per_env: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for i in np.flatnonzero(dones):
+            per_env[i] = {
+                "is_success": bool(infos["final_info"]["is_success"][i]),
+                "terminal_observation": infos["final_obs"][i],  # gymnasium: an object array of dicts
+                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+            }
         return obs, rewards.astype(np.float32), dones, per_env
 
     def close(self) -> None:

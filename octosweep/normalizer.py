@@ -70,7 +70,11 @@ class ObsGoalNormalizer:
         self._refresh()
 
     def _refresh(self) -> None:
-        self._mean_std = {name: s.mean_std(self.eps) for name, s in self.stats.items()}
+        # float32 mean and 1/std: normalising runs on every policy call and every batch.
+        self._mean_inv_std = {}
+        for name, stats in self.stats.items():
+            mean, std = stats.mean_std(self.eps)
+            self._mean_inv_std[name] = (mean.astype(np.float32), (1.0 / std).astype(np.float32))
 
     def _clip_raw(self, x: np.ndarray) -> np.ndarray:
         return np.clip(x, -self.obs_clip, self.obs_clip)
@@ -78,9 +82,9 @@ class ObsGoalNormalizer:
     def normalize_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out = {}
         for key, value in obs.items():
-            mean, std = self._mean_std["observation" if key == "observation" else "goal"]
-            normed = (self._clip_raw(value) - mean) / std
-            out[key] = np.clip(normed, -self.clip, self.clip).astype(np.float32)
+            mean, inv_std = self._mean_inv_std["observation" if key == "observation" else "goal"]
+            normed = (self._clip_raw(value).astype(np.float32, copy=False) - mean) * inv_std
+            out[key] = np.clip(normed, -self.clip, self.clip, out=normed)
         return out
 
     def normalize_reward(self, reward: np.ndarray) -> np.ndarray:

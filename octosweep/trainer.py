@@ -40,6 +40,10 @@ class Trainer:
 
     def __init__(self, cfg: DictConfig, comm: Comm, seed: int) -> None:
         self.cfg, self.comm, self.seed = cfg, comm, seed
+        # Sparse rewards give tiny critic gradients whose squares in Adam's second moments go
+        # subnormal; x86 computes on subnormal floats about 8x slower. Flushing them to zero
+        # changes no learned value that matters and keeps an update at its compute cost.
+        th.set_flush_denormal(True)
         self.T = int(cfg.task.max_episode_steps)
         protocol = cfg.protocol
         self.train_env = make_vector_env(cfg, protocol.rollouts_per_cycle)
@@ -83,6 +87,7 @@ class Trainer:
         result = RolloutResult()
         first_done = np.zeros(env.num_envs, dtype=bool)
         returns = np.zeros(env.num_envs)
+        seen: list[dict[str, np.ndarray]] = []
         for t in range(self.T):
             actions = self.agent.act(obs, deterministic=not train)
             if train:
@@ -95,21 +100,24 @@ class Trainer:
             first_done |= dones
             if train:
                 self._store(obs, new_obs, actions, rewards, dones, infos, last=t == self.T - 1)
+                seen.append(obs)
             obs = new_obs
+        if seen:  # one normaliser update per rollout, as baselines does per episode batch
+            self.normalizer.update({key: np.concatenate([o[key] for o in seen]) for key in seen[0]})
         return result
 
     def _store(self, obs, new_obs, actions, rewards, dones, infos, last: bool) -> None:
-        next_obs = {key: value.copy() for key, value in new_obs.items()}
-        for i, info in enumerate(infos):
-            if dones[i]:
-                for key, value in info["terminal_observation"].items():
+        next_obs = new_obs
+        if dones.any():  # the transition ends in the final observation, not the reset one
+            next_obs = {key: value.copy() for key, value in new_obs.items()}
+            for i in np.flatnonzero(dones):
+                for key, value in infos[i]["terminal_observation"].items():
                     next_obs[key][i] = value
         if last:  # the cycle ends here: close every open episode as a time-limit end
             for i in np.flatnonzero(~dones):
                 infos[i]["TimeLimit.truncated"] = True
             dones = np.ones_like(dones)
         self.agent.replay_buffer.add(obs, next_obs, actions, rewards, dones, infos)
-        self.normalizer.update(obs)
         self.env_steps += len(actions)
 
     # --- epochs ---------------------------------------------------------------------------
