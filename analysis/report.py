@@ -32,8 +32,6 @@ from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.planner import VoxelPlanner, episode_summary, spl_table, spl_terms
 from analysis.stats import format_success_table, success_table
 
-# The SPEC's threshold for every task (section 5); used only if the env does not say.
-DEFAULT_DISTANCE_THRESHOLD = 0.5
 # Optuna artefacts the sweeper leaves in a sweep directory (kept generic: any PNG there).
 STUDY_DIRS = ("study", "optuna")
 STUDY_RESULTS = "optimization_results.yaml"
@@ -174,7 +172,7 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
         if key not in planners:
             planners[key] = VoxelPlanner(env.unwrapped)
         lengths[i] = planners[key].path_length(row["start"], row["goal"])
-        thresholds[i] = getattr(env.unwrapped, "distance_threshold", DEFAULT_DISTANCE_THRESHOLD)
+        thresholds[i] = env.unwrapped.distance_threshold
     known = ~np.isnan(lengths)
     if known.any():
         terms = spl_terms(summary[known].reset_index(drop=True), lengths[known], thresholds[known])

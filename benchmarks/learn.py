@@ -23,8 +23,8 @@ import pandas as pd
 OUT = Path("reports/bench/learn")
 # task -> overrides that set its budget
 BUDGETS = {
-    "random_direction": ["epochs=10", "protocol.n_cycles=20"],
-    "empty_randomized": ["epochs=5", "protocol.n_cycles=20"],
+    "random_direction": ["epochs=10", "protocol.n_cycles=50", "protocol.n_test_rollouts=50"],
+    "empty_randomized": ["epochs=5", "protocol.n_cycles=20", "protocol.n_test_rollouts=50"],
 }
 AGENTS = ["her_ddpg", "her_td3"]
 FRAMES = ["absolute", "thesis"]

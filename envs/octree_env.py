@@ -47,6 +47,7 @@ class OctreeEnv(gym.Env):
         self.tree, self.depth, self.voxel_size = self.world.tree, self.world.depth, self.world.voxel_size
         self.bounds = self.world.bounds
         self.max_step_size = self.task.max_step_size
+        self.distance_threshold = self.task.distance_threshold
         self._state = self.task.new_state(1)
         self._agent = np.zeros(1, dtype=np.int64)  # the batch's only index
         self._active = np.ones(1, dtype=bool)

@@ -22,14 +22,40 @@ from typing import Any, Union
 import numpy as np
 import torch as th
 import torch.nn.functional as F
+from gymnasium import spaces
 from omegaconf import DictConfig
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.buffers import DictReplayBufferSamples
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import obs_as_tensor, polyak_update
 
 from octosweep.distributed import Comm, LocalComm
 from octosweep.normalizer import ObsGoalNormalizer
 from octosweep.replay import FilledHerReplayBuffer
+
+
+# What the networks see, per goal frame. The thesis's agent (OpenAI baselines' HER) feeds
+# its networks the observation and the desired goal only. In the thesis and relative frames
+# the achieved goal is just the last action, so that stays faithful; in the absolute frame
+# the achieved goal is the agent's position, which baselines' own robotics tasks carry in
+# their observation, so there the networks see it too.
+POLICY_INPUTS = {
+    "thesis": ("observation", "desired_goal"),
+    "relative": ("observation", "desired_goal"),
+    "absolute": ("observation", "achieved_goal", "desired_goal"),
+}
+
+
+class GoalInputs(BaseFeaturesExtractor):
+    """The network input: the named keys of a Dict observation, flattened and concatenated."""
+
+    def __init__(self, observation_space: spaces.Dict, keys: tuple[str, ...]) -> None:
+        sizes = [int(np.prod(observation_space[key].shape)) for key in keys]
+        super().__init__(observation_space, features_dim=sum(sizes))
+        self.keys = keys
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        return th.cat([observations[key].flatten(1) for key in self.keys], dim=1)
 
 
 @dataclass
@@ -184,6 +210,10 @@ HerAgent = Union[HerDDPG, HerTD3, HerSAC]
 _CLASSES = {"ddpg": HerDDPG, "td3": HerTD3, "sac": HerSAC}
 
 
+def _value(option: Any) -> str:
+    return option.value if hasattr(option, "value") else option  # an enum, or its string
+
+
 def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
     """The agent's gamma: as configured, or the thesis's 1 - 1/T."""
     return agent_cfg.gamma if agent_cfg.gamma is not None else 1.0 - 1.0 / max_episode_steps
@@ -192,7 +222,7 @@ def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
 def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: Comm, seed: int) -> HerAgent:
     """Build the configured agent on ``env`` (an SB3 VecEnv of the run's task)."""
     agent = cfg.agent
-    algo = agent.algo.value if hasattr(agent.algo, "value") else agent.algo
+    algo = _value(agent.algo)
     gamma = discount(agent, cfg.task.max_episode_steps)
     kwargs: dict[str, Any] = dict(
         policy="MultiInputPolicy",
@@ -205,7 +235,11 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         gamma=gamma,
         replay_buffer_class=FilledHerReplayBuffer,
         replay_buffer_kwargs=dict(n_sampled_goal=agent.replay_k, goal_selection_strategy="future"),
-        policy_kwargs=dict(net_arch=[agent.hidden_size] * agent.n_hidden),
+        policy_kwargs=dict(
+            net_arch=[agent.hidden_size] * agent.n_hidden,
+            features_extractor_class=GoalInputs,
+            features_extractor_kwargs=dict(keys=POLICY_INPUTS[_value(cfg.goal_frame)]),
+        ),
         seed=seed,
         device="cpu",
     )

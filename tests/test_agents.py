@@ -91,3 +91,13 @@ def test_normalizer_statistics_follow_the_data():
     assert len(goals) == 2 * n
     np.testing.assert_allclose(mean, goals.mean(axis=0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(std, np.maximum(goals.std(axis=0), 0.01), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("frame, sees_achieved", [("thesis", False), ("relative", False), ("absolute", True)])
+def test_networks_see_the_achieved_goal_only_where_it_is_the_position(frame, sees_achieved):
+    trainer = filled(make_trainer(f"goal_frame={frame}"))
+    obs = {key: value[:1].copy() for key, value in trainer.train_env.reset().items()}
+    moved = {key: value.copy() for key, value in obs.items()}
+    moved["achieved_goal"] += 1.0
+    changed = not np.allclose(trainer.agent.act(obs, True), trainer.agent.act(moved, True))
+    assert changed == sees_achieved
