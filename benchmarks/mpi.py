@@ -35,17 +35,14 @@ WORKLOAD = ["task=empty_randomized", "protocol.n_cycles=4", "protocol.n_test_rol
 def worker(out: Path, epochs: int, overrides: list[str]) -> None:
     """One rank: warm up, time ``epochs`` epochs, rank 0 writes every rank's figures."""
     import torch as th
-    from hydra import compose, initialize_config_dir
     from mpi4py import MPI
 
-    from octosweep.config import register_schema, validate
+    from octosweep.config import compose, validate
     from octosweep.distributed import get_comm, rank_seed
     from octosweep.trainer import Trainer
 
     th.set_num_threads(1)  # one core per rank: 1 rank and N ranks compare core for core
-    register_schema()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
+    cfg = compose(*overrides)
     validate(cfg)
     comm = get_comm(cfg.mpi.grad_reduce)
     trainer = Trainer(cfg, comm, rank_seed(cfg.seed, comm.rank))
