@@ -86,7 +86,7 @@ def train(cfg: DictConfig, run_dir: RunDir) -> None:
             bar.update(1)
             bar.set_postfix(test_success=f"{record.test_success:.2f}")
             log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
-            pruned = pruned_by_trial(reporter, record, comm)
+            pruned = pruned_by_trial(reporter, record, comm, last=trainer.epoch >= cfg.epochs)
 
     if writer:
         if not pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
@@ -95,14 +95,15 @@ def train(cfg: DictConfig, run_dir: RunDir) -> None:
     trainer.close()
 
 
-def pruned_by_trial(reporter: TrialReporter | None, record: EpochRecord, comm: Comm) -> bool:
-    """Report the epoch to the Optuna trial (rank 0 holds it) and tell every rank its verdict."""
+def pruned_by_trial(reporter: TrialReporter | None, record: EpochRecord, comm: Comm, last: bool) -> bool:
+    """Report the epoch to the Optuna trial (rank 0 holds it) and tell every rank its verdict.
+    After the last epoch the run is complete whatever the pruner says: nothing is left to save."""
     pruned = 0.0
     if reporter is not None:
         try:
             reporter.report(record.epoch, record.test_success)
         except optuna.TrialPruned:
-            pruned = 1.0
+            pruned = 0.0 if last else 1.0
     return bool(comm.allreduce_sum(np.array([pruned]))[0])
 
 

@@ -101,3 +101,22 @@ def test_networks_see_the_achieved_goal_only_where_it_is_the_position(frame, see
     moved["achieved_goal"] += 1.0
     changed = not np.allclose(trainer.agent.act(obs, True), trainer.agent.act(moved, True))
     assert changed == sees_achieved
+
+
+class _PruningReporter:
+    """Stands in for an Optuna trial whose pruner says stop after every epoch."""
+
+    def report(self, epoch: int, value: float) -> None:
+        import optuna
+
+        raise optuna.TrialPruned(f"pruned at {epoch}")
+
+
+def test_a_pruned_verdict_stops_the_run_only_before_its_last_epoch():
+    from octosweep.app import pruned_by_trial
+    from octosweep.rundir import EpochRecord
+
+    record = EpochRecord(3, 0, 0, 0.0, 0.1, -2.0, 0.0, 0.0, 0.0, 1.0)
+    assert pruned_by_trial(_PruningReporter(), record, LocalComm(), last=False)
+    assert not pruned_by_trial(_PruningReporter(), record, LocalComm(), last=True)
+    assert not pruned_by_trial(None, record, LocalComm(), last=False)
