@@ -13,7 +13,6 @@ import shlex
 import sys
 import time
 from importlib import metadata
-from pathlib import Path
 
 import numpy as np
 import optuna

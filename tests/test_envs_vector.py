@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-import envs
+import envs  # noqa: F401  (registers the ids)
 from envs.vector_env import OctreeVectorEnv
 
 
