@@ -10,6 +10,7 @@ which the thesis used, does; trailing rather than centred so a point never uses 
 from __future__ import annotations
 
 import pandas as pd
+from matplotlib.ticker import MaxNLocator
 
 from analysis.figures import Figure, plt
 from analysis.stats import median_iqr
@@ -44,6 +45,7 @@ def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW) ->
             (line,) = ax.plot(data["epoch"], data["median"], label=variant)
             ax.fill_between(data["epoch"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)
         ax.set(title=task, xlabel="epoch", ylabel="test success rate", ylim=(-0.02, 1.02))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
     fig.suptitle(f"median over seeds, IQR shaded, trailing mean over {window} epochs", fontsize="medium")

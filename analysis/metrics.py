@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import MaxNLocator
 
 from analysis.figures import Figure, plt
 from analysis.stats import median_iqr
@@ -71,6 +72,7 @@ def plot_step_metrics(agg: pd.DataFrame, title: str, by: str = "variant") -> Fig
             (line,) = ax.plot(data["t"], data["median"], label=str(key), marker=".")
             ax.fill_between(data["t"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)
         ax.set(title=LABELS[metric], xlabel="time step")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize="small")
     fig.suptitle(f"{title}: median over evaluation episodes, IQR shaded", fontsize="medium")
