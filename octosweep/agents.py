@@ -29,6 +29,7 @@ from stable_baselines3.common.buffers import DictReplayBufferSamples
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import obs_as_tensor, polyak_update
 
+from octosweep.config import plain
 from octosweep.distributed import Comm, LocalComm
 from octosweep.normalizer import ObsGoalNormalizer
 from octosweep.replay import FilledHerReplayBuffer
@@ -210,10 +211,6 @@ HerAgent = Union[HerDDPG, HerTD3, HerSAC]
 _CLASSES = {"ddpg": HerDDPG, "td3": HerTD3, "sac": HerSAC}
 
 
-def _value(option: Any) -> str:
-    return option.value if hasattr(option, "value") else option  # an enum, or its string
-
-
 def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
     """The agent's gamma: as configured, or the thesis's 1 - 1/T."""
     return agent_cfg.gamma if agent_cfg.gamma is not None else 1.0 - 1.0 / max_episode_steps
@@ -222,7 +219,7 @@ def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
 def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: Comm, seed: int) -> HerAgent:
     """Build the configured agent on ``env`` (an SB3 VecEnv of the run's task)."""
     agent = cfg.agent
-    algo = _value(agent.algo)
+    algo = plain(agent.algo)
     gamma = discount(agent, cfg.task.max_episode_steps)
     kwargs: dict[str, Any] = dict(
         policy="MultiInputPolicy",
@@ -238,7 +235,7 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         policy_kwargs=dict(
             net_arch=[agent.hidden_size] * agent.n_hidden,
             features_extractor_class=GoalInputs,
-            features_extractor_kwargs=dict(keys=POLICY_INPUTS[_value(cfg.goal_frame)]),
+            features_extractor_kwargs=dict(keys=POLICY_INPUTS[plain(cfg.goal_frame)]),
         ),
         seed=seed,
         device="cpu",

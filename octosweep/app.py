@@ -24,7 +24,7 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
 from octosweep import mpi_run
-from octosweep.config import validate
+from octosweep.config import plain, validate
 from octosweep.distributed import Comm, LocalComm, get_comm, rank_seed
 from octosweep.evaluate import write_episodes
 from octosweep.objective import objective
@@ -114,13 +114,14 @@ def show_progress(cfg: DictConfig) -> bool:
 
 def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, status: str) -> None:
     records = trainer.records
-    value = objective(records, cfg.objective.name.value, cfg.objective.threshold)
+    name = plain(cfg.objective.name)
+    value = objective(records, name, cfg.objective.threshold)
     write_json(run_dir.result_json, {
         "status": status,
         "epochs": trainer.epoch,
         "final_test_success": records[-1].test_success if records else None,
         "best_test_success": max((r.test_success for r in records), default=None),
-        "objective": {"name": cfg.objective.name.value, "value": value},
+        "objective": {"name": name, "value": value},
         "wall_s": trainer.wall_s,
         "env_steps": records[-1].env_steps if records else 0,
         "updates": records[-1].updates if records else 0,

@@ -18,6 +18,12 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 
+def plain(option: Any) -> Any:
+    """A config value as plain data: an enum member becomes its string (what the envs and
+    file formats take); anything else is returned as it is."""
+    return option.value if isinstance(option, Enum) else option
+
+
 class RewardType(str, Enum):
     sparse = "sparse"
     dense = "dense"

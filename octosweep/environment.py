@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from stable_baselines3.common.vec_env import VecEnv
 
 import envs  # noqa: F401  (registers the octree/ ids)
+from octosweep.config import plain
 
 
 def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
@@ -24,8 +25,7 @@ def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
     kwargs = OmegaConf.to_container(cfg.task.kwargs, resolve=True)
     assert isinstance(kwargs, dict)
     for key in ("reward_type", "observation_type", "goal_frame", "backend"):
-        value = cfg[key]
-        kwargs[key] = value.value if hasattr(value, "value") else value  # enums -> strings
+        kwargs[key] = plain(cfg[key])
     return kwargs
 
 

@@ -85,12 +85,6 @@ class RunDir:
             return None
         return json.loads(self.result_json.read_text())
 
-    def progress(self) -> list[EpochRecord]:
-        if not self.progress_csv.exists():
-            return []
-        frame = pd.read_csv(self.progress_csv)
-        return [EpochRecord(**row) for row in frame.to_dict("records")]
-
     def save_epoch(self, records: list[EpochRecord], checkpoint: dict[str, Any]) -> None:
         """Persist an epoch: the checkpoint first, then the progress that it accounts for."""
         atomic_write(self.checkpoint, lambda f: torch.save(checkpoint, f))
