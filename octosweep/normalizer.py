@@ -30,7 +30,8 @@ class RunningStats:
         self.pending_count = 0.0
 
     def add(self, batch: np.ndarray) -> None:
-        batch = batch.reshape(-1, self.total.shape[1]).astype(np.float64)
+        # Rows are the leading axes; reshape(-1, 0) is ambiguous for a blind (empty) observation.
+        batch = batch.reshape(int(np.prod(batch.shape[:-1])), self.total.shape[1]).astype(np.float64)
         self.pending[0] += batch.sum(axis=0)
         self.pending[1] += np.square(batch).sum(axis=0)
         self.pending_count += len(batch)

@@ -93,6 +93,13 @@ def test_normalizer_statistics_follow_the_data():
     np.testing.assert_allclose(std, np.maximum(goals.std(axis=0), 0.01), rtol=1e-4, atol=1e-6)
 
 
+def test_blind_task_trains():
+    # WallBlind has visual range 0: an empty observation the normaliser and networks must take.
+    trainer = filled(make_trainer("task=wall_blind", "task.max_episode_steps=5"))
+    assert trainer.train_env.observation_space["observation"].shape == (0,)
+    assert np.isfinite(trainer.run_epoch().critic_loss)
+
+
 @pytest.mark.parametrize("frame, sees_achieved", [("thesis", False), ("relative", False), ("absolute", True)])
 def test_networks_see_the_achieved_goal_only_where_it_is_the_position(frame, sees_achieved):
     trainer = filled(make_trainer(f"goal_frame={frame}"))

@@ -1,0 +1,7 @@
+# @package _global_
+# A cell of the thesis's grid (SPEC 5): empty_deterministic, sparse reward, continuous observation.
+defaults:
+  - override /task: empty_deterministic
+
+reward_type: sparse
+observation_type: continuous

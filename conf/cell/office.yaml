@@ -1,0 +1,7 @@
+# @package _global_
+# A cell of the thesis's grid (SPEC 5): office, sparse reward, continuous observation.
+defaults:
+  - override /task: office
+
+reward_type: sparse
+observation_type: continuous
