@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.setup-stamp
 TORCH  ?= torch==2.13.0
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test test-slow bench bench-learn sweep tune report clean
+.PHONY: help setup test test-slow bench bench-learn sweep repro tune report clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -41,9 +41,19 @@ report: $(STAMP)  ## write reports/<sweep>/index.html for SWEEP (default multiru
 	$(PY) -m analysis.report $(SWEEP) --out reports/$(notdir $(SWEEP))
 	@echo "report: reports/$(notdir $(SWEEP))/index.html"
 
-tune: $(STAMP)  ## a small Optuna random search on RandomDirection; prints the best trial
-	$(PY) -m octosweep -m +search=quick
-	cat multirun/tune_quick/optimization_results.yaml
+# The thesis's grid in three goal frames (about 2 hours on 2 cores), then its committed
+# summary in docs/results/ and the full report in reports/thesis_repro/.
+repro: $(STAMP)  ## reproduce the thesis and its fix (conf/experiment/thesis_repro.yaml) -> docs/results/
+	$(PY) -m octosweep -m +experiment=thesis_repro
+	$(PY) -m analysis.results multirun/thesis_repro --out docs/results --command "make repro"
+	$(MAKE) --no-print-directory report SWEEP=multirun/thesis_repro
+
+# `make tune SEARCH=office` runs conf/search/office.yaml instead.
+SEARCH ?= quick
+
+tune: $(STAMP)  ## an Optuna random search (conf/search/$(SEARCH).yaml); prints the best trial
+	$(PY) -m octosweep -m +search=$(SEARCH)
+	cat multirun/tune_$(SEARCH)/optimization_results.yaml
 
 bench: $(STAMP)  ## speed benchmarks: envs, training pipeline, MPI scaling -> reports/bench/
 	$(PY) -m benchmarks.envs

@@ -35,12 +35,17 @@ def success_curves(progress: pd.DataFrame, runs: pd.DataFrame, window: int = SMO
     return median_iqr(grouped)
 
 
-def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW) -> Figure:
-    """One panel per task, a median line and IQR band per variant. Returns the figure
-    (line i of a panel is variant i in sorted order, so tests can read the data back)."""
+def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW, ncols: int | None = None) -> Figure:
+    """One panel per task (``ncols`` to a row, default all in one), a median line and IQR
+    band per variant. Returns the figure (line i of a panel is variant i in sorted order, so
+    tests can read the data back)."""
     tasks = sorted(curves["task"].unique())
-    fig, axes = plt.subplots(1, max(len(tasks), 1), figsize=(5 * max(len(tasks), 1), 3.8), squeeze=False)
-    for ax, task in zip(axes[0], tasks):
+    ncols = max(1, min(ncols or len(tasks), len(tasks)))
+    nrows = max(1, -(-len(tasks) // ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5 * ncols, 3.8 * nrows), squeeze=False)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    for ax, task in zip(axes.flat, tasks):
         for variant, data in curves[curves["task"] == task].groupby("variant", sort=True):
             (line,) = ax.plot(data["epoch"], data["median"], label=variant)
             ax.fill_between(data["epoch"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)

@@ -229,6 +229,10 @@ def _load_one(run_id: str, run_dir: Path) -> tuple[dict[str, Any], list[str], pd
         "objective": (result.get("objective") or {}).get("value"),
         "objective_name": (result.get("objective") or {}).get("name"),
         "wall_s": result.get("wall_s"),
+        "finished_at": result.get("finished_at"),
+        "env_steps": result.get("env_steps"),
+        "updates": result.get("updates"),
+        "commit": result.get("commit"),
         "epochs_done": len(progress),  # one row per finished epoch
         "has_episodes": episodes is not None,
     })
@@ -272,7 +276,8 @@ def load_runs(patterns: Sequence[str | Path], progress_bar: bool = False) -> Run
 # The columns of `runs` besides config and eval.* values (those of an empty load).
 _NON_CONFIG = (
     "run", "path", *CANONICAL_KEYS, "status", "final_test_success", "best_test_success",
-    "objective", "objective_name", "wall_s", "epochs_done", "has_episodes",
+    "objective", "objective_name", "wall_s", "finished_at", "env_steps", "updates", "commit", "epochs_done",
+    "has_episodes",
 )
 
 

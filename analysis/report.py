@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from analysis.cli import run_command
 from analysis.curves import plot_success_curves, success_curves
 from analysis.env import eval_env_spec, make_eval_env
 from analysis.figures import figure_png
@@ -235,13 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-maps", action="store_true", help="skip octree plots and the planner (no envs needed)")
     args = parser.parse_args(argv)
     out = args.out or str(Path("reports") / Path(args.paths[0].rstrip("/")).name)
-    try:
-        index = build_report(args.paths, out, by=args.by, n_boot=args.bootstrap, maps=not args.no_maps)
-    except (AnalysisError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(index)
-    return 0
+    return run_command(lambda: build_report(args.paths, out, by=args.by, n_boot=args.bootstrap, maps=not args.no_maps))
 
 
 if __name__ == "__main__":

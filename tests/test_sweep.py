@@ -22,6 +22,39 @@ def test_every_experiment_preset_composes(experiment):
     assert cfg.name == experiment
 
 
+@pytest.mark.parametrize("search", sorted(p.stem for p in (CONF / "search").glob("*.yaml")))
+def test_every_search_preset_composes(search):
+    assert compose(f"+search={search}").name.startswith(("tune_", search))
+
+
+@pytest.mark.parametrize("cell", sorted(p.stem for p in (CONF / "cell").glob("*.yaml")))
+def test_every_cell_sets_its_task_reward_and_observation(cell):
+    cfg = compose(f"+cell={cell}")
+    if cell.startswith("random_direction_"):
+        reward, observation = cell.removeprefix("random_direction_").split("_")
+        assert (cfg.task.name, cfg.reward_type, cfg.observation_type) == ("RandomDirection", reward, observation)
+    else:
+        # SPEC 5: the room and office tasks ran with sparse reward and continuous observation.
+        assert cfg.task.name == compose(f"task={cell}").task.name
+        assert (cfg.reward_type, cfg.observation_type) == ("sparse", "continuous")
+
+
+def test_thesis_repro_is_the_grid_in_three_frames():
+    import itertools
+
+    import yaml
+
+    params = yaml.safe_load((CONF / "experiment" / "thesis_repro.yaml").read_text())["hydra"]["sweeper"]["params"]
+    values = {key: str(v).split(",") for key, v in params.items()}
+    assert set(values["+cell"]) == {p.stem for p in (CONF / "cell").glob("*.yaml")}  # 6 tasks + 4 RandomDirection
+    assert values["goal_frame"] == ["thesis", "relative", "absolute"]
+    assert values["seed"] == ["0", "1", "2", "3", "4"]
+    assert len(list(itertools.product(*values.values()))) == 150
+    budgets = {b: compose("+experiment=thesis_repro", f"budget={b}") for b in ("two_hours", "thesis", "smoke")}
+    assert [(c.epochs, c.protocol.n_cycles) for c in budgets.values()] == [(15, 10), (100, 50), (2, 2)]
+    assert compose("+experiment=thesis_repro").epochs == 15  # two_hours is the default
+
+
 @pytest.mark.parametrize("task", sorted(p.stem for p in (CONF / "task").glob("*.yaml")))
 def test_every_task_config_names_a_registered_id(task):
     import gymnasium as gym

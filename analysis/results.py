@@ -1,0 +1,245 @@
+"""``python -m analysis.results SWEEP --out docs/results``: a study's committed summary.
+
+Where the HTML report (analysis.report) shows everything, this writes what goes into the
+repository beside the code: a markdown page (README.md) naming the command and commit that
+produced the runs, the final-success table by task cell and goal frame beside the thesis's
+figure, a table of the evaluation metrics, and small PNGs: success curves, the per-step
+metrics and one octree trajectory plot per cell and goal frame.
+
+A *cell* is a task with the reward and observation types it was run with: the task alone
+where all its runs share them (the rooms), "RandomDirection sparse/continuous" where they
+vary. Lines within a cell are goal frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from analysis.cli import run_command
+from analysis.curves import plot_success_curves, success_curves
+from analysis.env import make_eval_env
+from analysis.figures import figure_png
+from analysis.load import AnalysisError, load_runs
+from analysis.metrics import aggregate_metrics, plot_step_metrics, step_metrics
+from analysis.octree_plot import env_occupancy, plot_octree_episode
+from analysis.stats import THESIS_FINAL_SUCCESS
+
+GOAL_FRAMES = ("thesis", "relative", "absolute")
+# SPEC 5's order, easiest first.
+TASK_ORDER = ("RandomDirection", "EmptyDeterministic", "EmptyRandomized", "WallBlind", "WallNear", "WallFar", "Office")
+DPI = 60  # committed PNGs: readable, a few tens of kB each
+
+
+def with_cells(runs: pd.DataFrame) -> pd.DataFrame:
+    """runs with ``cell`` (task, plus reward/observation where the task's runs differ in
+    them) and ``variant`` = goal frame; ordered by TASK_ORDER, then cell name."""
+    varied = runs.groupby("task")[["reward_type", "observation_type"]].nunique().max(axis=1) > 1
+    cell = [f"{t} {r}/{o}" if varied[t] else t for t, r, o in zip(runs["task"], runs["reward_type"], runs["observation_type"])]
+    rank = runs["task"].map({t: i for i, t in enumerate(TASK_ORDER)}).fillna(len(TASK_ORDER))
+    frame_rank = runs["goal_frame"].map({f: i for i, f in enumerate(GOAL_FRAMES)}).fillna(len(GOAL_FRAMES))
+    out = runs.assign(cell=cell, variant=runs["goal_frame"].astype(str), _rank=rank, _frame=frame_rank)
+    return out.sort_values(["_rank", "cell", "_frame", "seed"]).drop(columns=["_rank", "_frame"]).reset_index(drop=True)
+
+
+def _pct_cell(values: pd.Series) -> str:
+    """'median [q25, q75]' in percent, with the seed count when it is not the usual 5."""
+    v = values.dropna().to_numpy(float)
+    if v.size == 0:
+        return "-"
+    q25, med, q75 = np.quantile(v, [0.25, 0.5, 0.75]) * 100
+    text = f"{med:.0f} [{q25:.0f}, {q75:.0f}]"
+    return text if v.size == 5 else f"{text} (n={v.size})"
+
+
+def success_markdown(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per cell: the thesis's figure, then final test success per goal frame."""
+    done = runs[runs["status"] == "complete"]
+    frames = [f for f in GOAL_FRAMES if f in set(done["variant"])]
+    rows = []
+    for cell, group in done.groupby("cell", sort=False):
+        row = {"task cell": cell, "thesis (2018)": THESIS_FINAL_SUCCESS.get(group["task"].iloc[0], (None, "not reported"))[1]}
+        for frame in frames:
+            row[f"goal_frame={frame}"] = _pct_cell(group.loc[group["variant"] == frame, "final_test_success"])
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def evaluation_metrics(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per cell and goal frame, over all evaluation episodes of its seeds: success, steps,
+    collisions per episode, final distance, and the median cosine and magnitude ratio."""
+    max_step = runs.set_index("run")["eval.max_step_size"].astype(float)
+    # merge keeps the left order; runs' order (with_cells) is the table's.
+    steps = runs[["run", "cell", "variant"]].merge(step_metrics(episodes, max_step), on="run")
+    per_episode = steps.groupby(["cell", "variant", "run", "episode"], sort=False).agg(
+        success=("success", "max"), steps=("t", "size"), collisions=("collision", "sum"),
+        final_distance=("distance", "last"), cosine=("cosine", "median"), magnitude=("magnitude", "median"))
+    table = per_episode.groupby(["cell", "variant"], sort=False).agg(
+        episodes=("success", "size"), success=("success", "mean"), steps=("steps", "median"),
+        collisions=("collisions", "mean"), final_distance=("final_distance", "median"),
+        cosine=("cosine", "median"), magnitude=("magnitude", "median")).reset_index()
+    table["success"] = (100 * table["success"]).round().astype(int).astype(str) + " %"
+    return table.rename(columns={"cell": "task cell", "variant": "goal frame", "steps": "median steps",
+                                 "collisions": "collisions / episode", "final_distance": "median final distance [m]",
+                                 "cosine": "median cosine", "magnitude": "median magnitude ratio"})
+
+
+def markdown_table(frame: pd.DataFrame) -> str:
+    """A DataFrame as a GitHub markdown table (numbers to 3 significant digits)."""
+    def fmt(x) -> str:
+        if isinstance(x, (float, np.floating)):
+            return f"{x:.0f}" if float(x).is_integer() else f"{x:.3g}"
+        return str(x)
+
+    lines = ["| " + " | ".join(frame.columns) + " |", "|" + "---|" * len(frame.columns)]
+    lines += ["| " + " | ".join(fmt(x) for x in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text).strip("_").lower()
+
+
+def write_figures(runs: pd.DataFrame, progress: pd.DataFrame, episodes: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
+    """Write the PNGs; returns (file name, caption) in page order."""
+    figures: list[tuple[str, str]] = []
+
+    def save(name: str, fig, caption: str) -> None:
+        (out / name).write_bytes(figure_png(fig, dpi=DPI))
+        figures.append((name, caption))
+
+    curve_runs = runs.assign(task=runs["cell"])
+    curves = success_curves(progress, curve_runs)
+    for group, label in ((runs["task"] == "RandomDirection", "random_direction"), (runs["task"] != "RandomDirection", "rooms")):
+        cells = list(dict.fromkeys(runs.loc[group, "cell"]))
+        if cells:
+            save(f"success_{label}.png", plot_success_curves(curves[curves["task"].isin(cells)], ncols=3),
+                 f"Test success per epoch, {label.replace('_', ' ')}: median over 5 seeds, IQR shaded, one line per goal frame.")
+
+    with_eps = runs[runs["has_episodes"]]
+    max_step = with_eps.set_index("run")["eval.max_step_size"].astype(float)
+    steps = step_metrics(episodes[episodes["run"].isin(with_eps["run"])], max_step).merge(
+        with_eps[["run", "cell", "variant"]], on="run")
+    for cell in tqdm(list(dict.fromkeys(with_eps["cell"])), desc="metric plots", leave=False):
+        if cell.startswith("RandomDirection"):
+            continue  # 2-step episodes: the success table says it all
+        save(f"metrics_{_slug(cell)}.png", plot_step_metrics(aggregate_metrics(steps[steps["cell"] == cell]), cell),
+             f"{cell}: the thesis's four per-step metrics of the evaluation episodes, one line per goal frame.")
+
+    # One octree plot per room cell and goal frame: the lowest seed's first evaluation episode.
+    maps: dict[str, tuple] = {}  # cell -> (occupancy, max step): one map per cell, all frames share it
+    firsts = with_eps[with_eps["task"] != "RandomDirection"].sort_values("seed").groupby(["cell", "variant"], sort=False).head(1)
+    for _, run in tqdm(list(firsts.iterrows()), desc="octree plots", leave=False):
+        if run["cell"] not in maps:
+            env = make_eval_env(run["path"])
+            maps[run["cell"]] = (env_occupancy(env), float(env.unwrapped.max_step_size))
+        occupancy, max_step_size = maps[run["cell"]]
+        eps = episodes[episodes["run"] == run["run"]]
+        first = eps[eps["episode"] == eps["episode"].min()]
+        title = f"{run['cell']}, goal_frame={run['variant']}, seed {run['seed']}"
+        save(f"octree_{_slug(run['cell'])}_{run['variant']}.png",
+             plot_octree_episode(occupancy, first, max_step_size, title=title),
+             f"{title}: first evaluation episode (blue steps, red crosses collisions, green goal).")
+    return figures
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _budget(runs: pd.DataFrame) -> str:
+    done = runs[runs["status"] == "complete"]
+    parts = []
+    for label, group in (("RandomDirection", done[done["task"] == "RandomDirection"]), ("rooms", done[done["task"] != "RandomDirection"])):
+        if len(group):
+            parts.append(f"{label}: {int(group['epochs_done'].median())} epochs, {int(group['updates'].median()):,} updates, "
+                         f"{int(group['env_steps'].median()):,} env steps (median run)")
+    return "; ".join(parts)
+
+
+def _span(runs: pd.DataFrame) -> str:
+    """Wall time from the first run's start to the last run's end, from result.json."""
+    end = pd.to_datetime(runs["finished_at"], format="%Y-%m-%dT%H:%M:%S%z", errors="coerce")
+    start = end - pd.to_timedelta(runs["wall_s"].astype(float), unit="s")
+    if end.isna().all():
+        return "unknown"
+    minutes = (end.max() - start.min()).total_seconds() / 60
+    return f"{minutes:.0f} min ({start.min():%Y-%m-%d %H:%M} to {end.max():%H:%M} UTC)"
+
+
+def write_results(sweep: str | Path, out: str | Path, command: str, commit: str | None = None) -> Path:
+    """Load the sweep, write ``out``/README.md and its PNGs; returns the page's path."""
+    runset = load_runs([sweep], progress_bar=True)
+    if runset.runs.empty:
+        raise AnalysisError(f"no usable runs under {sweep}")
+    runs = with_cells(runset.runs)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.png"):
+        old.unlink()  # a figure the new runs do not make must not linger
+    figures = write_figures(runs, runset.progress, runset.episodes, out)
+    commits = sorted(set(runs["commit"].dropna())) if "commit" in runs else []
+    ran_at = commit or (", ".join(commits) if commits else "not recorded")
+    n_done = int((runs["status"] == "complete").sum())
+    skipped = int((runset.issues["action"] == "run skipped").sum())
+    page = [
+        f"# Results: {Path(sweep).name}",
+        "",
+        "Generated by `python -m analysis.results`; do not edit by hand.",
+        "",
+        f"- Command: `{command}`",
+        f"- Runs: {n_done} complete of {len(runs)} loaded; {skipped} run directories skipped (unfinished or "
+        f"unreadable: `python -m analysis.report` lists them); code at commit {ran_at}.",
+        f"- Wall time: {_span(runs)}.",
+        f"- Budget per run: {_budget(runs)}.",
+        f"- Page written {datetime.now().astimezone():%Y-%m-%d %H:%M %Z} at commit {_git('rev-parse', '--short', 'HEAD')}.",
+        "",
+        "## Final test success",
+        "",
+        "Test success of the last epoch (10 deterministic test episodes), median [25th, 75th percentile] over seeds, in %.",
+        "",
+        markdown_table(success_markdown(runs)),
+        "",
+        "## Evaluation episodes",
+        "",
+        "After training: 100 episodes on the randomized tasks, 1 on the fixed ones, per seed, pooled over seeds. "
+        "Cosine: between the action and the goal direction (1 = straight at it). Magnitude ratio: |action| over the "
+        "goal offset clipped to the max step (1 = the optimal step in free space).",
+        "",
+        markdown_table(evaluation_metrics(runs[runs["has_episodes"]], runset.episodes)),
+        "",
+        "## Figures",
+        "",
+    ]
+    for name, caption in figures:
+        page += [f"![{caption}]({name})", "", f"*{caption}*", ""]
+    index = out / "README.md"
+    index.write_text("\n".join(page))
+    return index
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m analysis.results",
+        description="Write a sweep's committed summary: README.md (tables) and small PNGs.")
+    parser.add_argument("sweep", help="the sweep directory (e.g. multirun/thesis_repro)")
+    parser.add_argument("--out", default="docs/results", help="output folder (default: docs/results)")
+    parser.add_argument("--command", default="make repro", help="the command that produced the sweep, for the page")
+    parser.add_argument("--commit", help="the commit the runs ran at (default: the commits their result.json record)")
+    args = parser.parse_args(argv)
+    return run_command(lambda: write_results(args.sweep, args.out, args.command, args.commit))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""analysis.results: the committed summary (markdown tables and PNGs) of a study, on run
+directories written here in the format of docs/CONTRACTS.md and real envs for the maps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.results import main, write_results
+from test_analysis import episode_rows, write_run
+
+FRAMES = ("thesis", "absolute")
+RD_CELLS = [("sparse", "continuous"), ("dense", "discrete")]
+
+
+def final_success(cell: int, frame: str, seed: int) -> float:
+    """A different final success per cell, frame and seed: (cell + 1) * (seed + 1) / 20, x2 for absolute."""
+    return min(1.0, (cell + 1) * (seed + 1) / 20 * (2 if frame == "absolute" else 1))
+
+
+# WallNear evaluation: from the start (-7.5, 0, 0) towards (7.5, 0, 0); the absolute-frame
+# episode takes a full step and then collides twice, the thesis-frame one collides once.
+START, GOAL = (-7.5, 0.0, 0.0), (7.5, 0.0, 0.0)
+WALL_EPISODES = {
+    "absolute": episode_rows(0, [(START, (3.5, 0, 0), False), ((-4, 0, 0), (3.5, 0, 0), True),
+                                 ((-4, 0, 0), (3.5, 0, 0), True)], goal=GOAL),
+    "thesis": episode_rows(0, [(START, (0, 3.5, 0), True), (START, (0, 0, 1.0), False)], goal=GOAL),
+}
+
+
+@pytest.fixture
+def study(tmp_path: Path) -> Path:
+    root = tmp_path / "study"
+    for frame in FRAMES:
+        for seed in range(5):
+            for c, (reward, obs) in enumerate(RD_CELLS):
+                write_run(root / "RandomDirection" / f"{reward}_{obs}_{frame}_{seed}", [0.0, final_success(c, frame, seed)],
+                          reward=reward, observation=obs, seed=seed, goal_frame=frame)
+            write_run(root / "WallNear" / f"{frame}_{seed}", [0.0, 0.0 if frame == "thesis" else 1.0],
+                      task="WallNear", task_id="octree/WallNear-v0", seed=seed, goal_frame=frame, max_step_size=3.5,
+                      episodes=pd.DataFrame(WALL_EPISODES[frame]))
+    write_run(root / "WallNear" / "killed", [0.0], task="WallNear", task_id="octree/WallNear-v0", status=None)
+    return root
+
+
+def table_rows(page: str, heading: str) -> list[list[str]]:
+    """The body rows of the first markdown table after ``heading``."""
+    lines = page[page.index(heading):].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    end = next((i for i in range(start, len(lines)) if not lines[i].startswith("|")), len(lines))
+    return [[cell.strip() for cell in line.strip("|").split("|")] for line in lines[start + 2:end]]
+
+
+def test_tables_by_cell_and_goal_frame(study: Path, tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "stale.png").write_bytes(b"old")
+    page = write_results(study, out, command="make repro", commit="abc1234").read_text()
+
+    assert "`make repro`" in page and "commit abc1234" in page
+    assert "30 complete of 30 loaded; 1 run directories skipped" in page
+    rows = table_rows(page, "## Final test success")
+    # Cells in SPEC order (RandomDirection first, its cells by name), frames thesis before absolute.
+    assert [r[0] for r in rows] == ["RandomDirection dense/discrete", "RandomDirection sparse/continuous", "WallNear"]
+    for row, c in zip(rows, (1, 0)):
+        for col, frame in zip(row[2:], FRAMES):
+            values = np.array([final_success(c, frame, s) for s in range(5)]) * 100
+            q25, med, q75 = np.quantile(values, [0.25, 0.5, 0.75])
+            assert col == f"{med:.0f} [{q25:.0f}, {q75:.0f}]"
+    assert rows[2][1:] == ["0 %", "0 [0, 0]", "100 [100, 100]"]
+    assert rows[0][1].startswith("< 20 %")
+
+    evals = {(r[0], r[1]): r for r in table_rows(page, "## Evaluation episodes")}
+    # 5 seeds x 1 episode each; no success; 2 and 1 collisions per episode; 3 and 2 steps.
+    assert evals[("WallNear", "absolute")][2:6] == ["5", "0 %", "3", "2"]
+    assert evals[("WallNear", "thesis")][2:6] == ["5", "0 %", "2", "1"]
+    # The absolute episode ends at -4 after a collision: 11.5 m from the goal.
+    assert float(evals[("WallNear", "absolute")][6]) == pytest.approx(11.5)
+
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == ["metrics_wallnear.png", "octree_wallnear_absolute.png", "octree_wallnear_thesis.png",
+                    "success_random_direction.png", "success_rooms.png"]
+    for name in pngs:
+        assert f"]({name})" in page
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_help_and_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["--help"])
+    assert exit_.value.code == 0 and "--commit" in capsys.readouterr().out
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: no run directories") and err.count("\n") == 1
