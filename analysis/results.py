@@ -60,17 +60,28 @@ def _pct_cell(values: pd.Series) -> str:
     return text if v.size == 5 else f"{text} (n={v.size})"
 
 
-def success_markdown(runs: pd.DataFrame) -> pd.DataFrame:
-    """One row per cell: the thesis's figure, then final test success per goal frame."""
+def success_markdown(runs: pd.DataFrame, column: str = "final_test_success", with_thesis: bool = True) -> pd.DataFrame:
+    """One row per cell: the thesis's figure (``with_thesis``), then ``column`` of the
+    complete runs per goal frame, as :func:`_pct_cell`."""
     done = runs[runs["status"] == "complete"]
     frames = [f for f in GOAL_FRAMES if f in set(done["variant"])]
     rows = []
     for cell, group in done.groupby("cell", sort=False):
-        row = {"task cell": cell, "thesis (2018)": THESIS_FINAL_SUCCESS.get(group["task"].iloc[0], (None, "not reported"))[1]}
+        row = {"task cell": cell}
+        if with_thesis:
+            row["thesis (2018)"] = THESIS_FINAL_SUCCESS.get(group["task"].iloc[0], (None, "not reported"))[1]
         for frame in frames:
-            row[f"goal_frame={frame}"] = _pct_cell(group.loc[group["variant"] == frame, "final_test_success"])
+            row[f"goal_frame={frame}"] = _pct_cell(group.loc[group["variant"] == frame, column])
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def with_final_train_success(runs: pd.DataFrame, progress: pd.DataFrame) -> pd.DataFrame:
+    """runs with ``final_train_success``: the last epoch's training episodes (exploration on)."""
+    if "train_success" not in progress:
+        return runs.assign(final_train_success=np.nan)
+    last = progress.sort_values("epoch").groupby("run").tail(1).set_index("run")["train_success"]
+    return runs.assign(final_train_success=runs["run"].map(last))
 
 
 def evaluation_metrics(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
@@ -183,7 +194,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
     runset = load_runs([sweep], progress_bar=True)
     if runset.runs.empty:
         raise AnalysisError(f"no usable runs under {sweep}")
-    runs = with_cells(runset.runs)
+    runs = with_final_train_success(with_cells(runset.runs), runset.progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("*.png"):
@@ -210,6 +221,14 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
         "Test success of the last epoch (10 deterministic test episodes), median [25th, 75th percentile] over seeds, in %.",
         "",
         markdown_table(success_markdown(runs)),
+        "",
+        "## Final training success",
+        "",
+        "The same runs' training episodes of the last epoch (20 episodes, exploration on: random_eps and Gaussian "
+        "noise_eps as configured). Where it is far above the test success, the deterministic policy fails where a "
+        "noisy one gets through: see the collisions below.",
+        "",
+        markdown_table(success_markdown(runs, "final_train_success", with_thesis=False)),
         "",
         "## Evaluation episodes",
         "",

@@ -8,11 +8,14 @@ the sweeper set one), evaluates the final policy and returns the run's objective
 
 from __future__ import annotations
 
+import functools
 import logging
 import shlex
+import subprocess
 import sys
 import time
 from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 import optuna
@@ -41,6 +44,7 @@ VERSIONED = ("octosweep", "torch", "stable_baselines3", "gymnasium", "octomap-py
 def train_app(cfg: DictConfig) -> float:
     """Train (or skip, or resume) the run ``cfg`` describes; return its objective."""
     validate(cfg)
+    source_commit()  # cached now: the code that runs is the code at start
     run_dir = RunDir(HydraConfig.get().runtime.output_dir)
     if run_dir.result() is not None:
         log.info("%s is finished; skipping it", run_dir.path)
@@ -128,6 +132,7 @@ def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, status: str
         "seed": int(cfg.seed),
         "command": command_line(),
         "versions": versions(),
+        "commit": source_commit(),
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     })
 
@@ -136,6 +141,24 @@ def command_line() -> str:
     """The command that reproduces this run: the app and its overrides."""
     overrides = list(HydraConfig.get().overrides.task)
     return " ".join(["python -m octosweep", *map(shlex.quote, overrides)])
+
+
+@functools.cache
+def source_commit() -> str | None:
+    """The git commit of octosweep's checkout, "-dirty" when tracked files differ from it;
+    None outside a git checkout. Results pages name it beside their figures."""
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                              check=True, timeout=30).stdout.strip()
+
+    try:
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("-dirty" if dirty else "")
 
 
 def versions() -> dict[str, str]:

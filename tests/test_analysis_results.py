@@ -73,6 +73,9 @@ def test_tables_by_cell_and_goal_frame(study: Path, tmp_path: Path) -> None:
     assert rows[2][1:] == ["0 %", "0 [0, 0]", "100 [100, 100]"]
     assert rows[0][1].startswith("< 20 %")
 
+    # write_run's progress has train_success = epoch index: 1 in the last of 2 epochs.
+    assert all(r[1:] == ["100 [100, 100]"] * 2 for r in table_rows(page, "## Final training success"))
+
     evals = {(r[0], r[1]): r for r in table_rows(page, "## Evaluation episodes")}
     # 5 seeds x 1 episode each; no success; 2 and 1 collisions per episode; 3 and 2 steps.
     assert evals[("WallNear", "absolute")][2:6] == ["5", "0 %", "3", "2"]

@@ -39,6 +39,8 @@ def test_run_directory_holds_everything(tmp_path, tiny):
     assert result["objective"]["value"] == pytest.approx(progress.test_success.mean())
     assert result["command"].startswith("python -m octosweep") and "epochs=2" in result["command"]
     assert {"torch", "stable_baselines3", "gymnasium", "octomap-python"} <= set(result["versions"])
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    assert result["commit"] in (head, f"{head}-dirty")
 
     state = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
     assert state["epoch"] == 2 and len(state["records"]) == 2
