@@ -143,10 +143,15 @@ def command_line() -> str:
     return " ".join(["python -m octosweep", *map(shlex.quote, overrides)])
 
 
+# What a run's result depends on: edits elsewhere (docs, tests, analysis) leave it clean.
+CODE_PATHS = ("envs", "octosweep", "conf", "hydra_plugins", "pyproject.toml")
+
+
 @functools.cache
 def source_commit() -> str | None:
-    """The git commit of octosweep's checkout, "-dirty" when tracked files differ from it;
-    None outside a git checkout. Results pages name it beside their figures."""
+    """The git commit of octosweep's checkout, "-dirty" when the code or configs that a run
+    uses (CODE_PATHS, untracked files included) differ from it; None outside a git
+    checkout. Results pages name it beside their figures."""
     root = Path(__file__).resolve().parent.parent
 
     def git(*args: str) -> str:
@@ -155,7 +160,7 @@ def source_commit() -> str | None:
 
     try:
         head = git("rev-parse", "--short", "HEAD")
-        dirty = git("status", "--porcelain", "--untracked-files=no")
+        dirty = git("status", "--porcelain", "--", *CODE_PATHS)
     except (OSError, subprocess.SubprocessError):
         return None
     return head + ("-dirty" if dirty else "")
