@@ -8,7 +8,9 @@ metrics and one octree trajectory plot per cell and goal frame.
 
 A *cell* is a task with the reward and observation types it was run with: the task alone
 where all its runs share them (the rooms), "RandomDirection sparse/continuous" where they
-vary. Lines within a cell are goal frames.
+vary. Lines within a cell are its *variants*: goal frames (thesis_repro), or, where all runs
+of a cell share the goal frame and agent, whatever else varies in it besides the seed
+("protocol.n_batches=8" in a budget study).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from analysis.cli import run_command
 from analysis.curves import plot_success_curves, success_curves
 from analysis.env import make_eval_env
 from analysis.figures import figure_png
-from analysis.load import AnalysisError, load_runs
+from analysis.load import NOT_A_VARIANT, AnalysisError, load_runs
 from analysis.metrics import aggregate_metrics, plot_step_metrics, step_metrics
 from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.stats import THESIS_FINAL_SUCCESS
@@ -39,15 +41,51 @@ TASK_ORDER = ("RandomDirection", "EmptyDeterministic", "EmptyRandomized", "WallB
 DPI = 60  # committed PNGs: readable, a few tens of kB each
 
 
-def with_cells(runs: pd.DataFrame) -> pd.DataFrame:
+def _keys_varying_within_cells(runs: pd.DataFrame, config_keys: Sequence[str]) -> list[str]:
+    """The keys that tell a cell's runs apart, seeds aside: agent and goal frame where they
+    vary, else the config keys that do (see the module docstring)."""
+    def varies(key: str) -> bool:
+        return key in runs and bool((runs[key].astype(str).groupby(runs["cell"]).nunique() > 1).any())
+
+    return ([k for k in ("agent", "goal_frame") if varies(k)]
+            or [k for k in config_keys if not NOT_A_VARIANT.search(k) and varies(k)])
+
+
+def with_cells(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> pd.DataFrame:
     """runs with ``cell`` (task, plus reward/observation where the task's runs differ in
-    them) and ``variant`` = goal frame; ordered by TASK_ORDER, then cell name."""
+    them) and ``variant`` (the goal frame's name, or "key=value, ..." of the keys that vary
+    within a cell); ordered by TASK_ORDER, cell name, variant (goal frames in GOAL_FRAMES
+    order, other values numerically where they are numbers), seed."""
     varied = runs.groupby("task")[["reward_type", "observation_type"]].nunique().max(axis=1) > 1
     cell = [f"{t} {r}/{o}" if varied[t] else t for t, r, o in zip(runs["task"], runs["reward_type"], runs["observation_type"])]
+    runs = runs.assign(cell=cell)
+    keys = _keys_varying_within_cells(runs, config_keys)
+    if keys in ([], ["goal_frame"]):
+        variant = runs["goal_frame"].astype(str)
+        order = [runs["goal_frame"].map({f: i for i, f in enumerate(GOAL_FRAMES)}).fillna(len(GOAL_FRAMES))]
+    else:
+        variant = runs[keys].astype(str).apply(lambda row: ", ".join(f"{k}={v}" for k, v in row.items()), axis=1)
+        order = [_sortable(runs[k]) for k in keys]
     rank = runs["task"].map({t: i for i, t in enumerate(TASK_ORDER)}).fillna(len(TASK_ORDER))
-    frame_rank = runs["goal_frame"].map({f: i for i, f in enumerate(GOAL_FRAMES)}).fillna(len(GOAL_FRAMES))
-    out = runs.assign(cell=cell, variant=runs["goal_frame"].astype(str), _rank=rank, _frame=frame_rank)
-    return out.sort_values(["_rank", "cell", "_frame", "seed"]).drop(columns=["_rank", "_frame"]).reset_index(drop=True)
+    by_variant = {f"_v{i}": o for i, o in enumerate(order)}
+    out = runs.assign(variant=variant, _rank=rank, **by_variant)
+    return (out.sort_values(["_rank", "cell", *by_variant, "seed"])
+            .drop(columns=["_rank", *by_variant]).reset_index(drop=True))
+
+
+def _sortable(values: pd.Series) -> pd.Series:
+    """Numbers as numbers (8 before 40), anything else by its text."""
+    numbers = pd.to_numeric(values, errors="coerce")
+    return numbers if numbers.notna().all() else values.astype(str).rank(method="dense")
+
+
+def variant_title(runs: pd.DataFrame) -> str:
+    """What a cell's lines are: "goal frame" where the variants are goal frames' names."""
+    return "variant" if runs["variant"].str.contains("=").any() else "goal frame"
+
+
+def variant_column(variant: str) -> str:
+    return variant if "=" in variant else f"goal_frame={variant}"
 
 
 def _pct_cell(values: pd.Series) -> str:
@@ -62,16 +100,16 @@ def _pct_cell(values: pd.Series) -> str:
 
 def success_markdown(runs: pd.DataFrame, column: str = "final_test_success", with_thesis: bool = True) -> pd.DataFrame:
     """One row per cell: the thesis's figure (``with_thesis``), then ``column`` of the
-    complete runs per goal frame, as :func:`_pct_cell`."""
+    complete runs per variant (in with_cells' order), as :func:`_pct_cell`."""
     done = runs[runs["status"] == "complete"]
-    frames = [f for f in GOAL_FRAMES if f in set(done["variant"])]
+    variants = list(dict.fromkeys(done["variant"]))
     rows = []
     for cell, group in done.groupby("cell", sort=False):
         row = {"task cell": cell}
         if with_thesis:
             row["thesis (2018)"] = THESIS_FINAL_SUCCESS.get(group["task"].iloc[0], (None, "not reported"))[1]
-        for frame in frames:
-            row[f"goal_frame={frame}"] = _pct_cell(group.loc[group["variant"] == frame, column])
+        for variant in variants:
+            row[variant_column(variant)] = _pct_cell(group.loc[group["variant"] == variant, column])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -85,7 +123,7 @@ def with_final_train_success(runs: pd.DataFrame, progress: pd.DataFrame) -> pd.D
 
 
 def evaluation_metrics(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per cell and goal frame, over all evaluation episodes of its seeds: success, steps,
+    """Per cell and variant, over all evaluation episodes of its seeds: success, steps,
     collisions per episode, final distance, and the median cosine and magnitude ratio."""
     max_step = runs.set_index("run")["eval.max_step_size"].astype(float)
     # merge keeps the left order; runs' order (with_cells) is the table's.
@@ -98,7 +136,7 @@ def evaluation_metrics(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFra
         collisions=("collisions", "mean"), final_distance=("final_distance", "median"),
         cosine=("cosine", "median"), magnitude=("magnitude", "median")).reset_index()
     table["success"] = (100 * table["success"]).round().astype(int).astype(str) + " %"
-    return table.rename(columns={"cell": "task cell", "variant": "goal frame", "steps": "median steps",
+    return table.rename(columns={"cell": "task cell", "variant": variant_title(runs), "steps": "median steps",
                                  "collisions": "collisions / episode", "final_distance": "median final distance [m]",
                                  "cosine": "median cosine", "magnitude": "median magnitude ratio"})
 
@@ -122,6 +160,8 @@ def _slug(text: str) -> str:
 def write_figures(runs: pd.DataFrame, progress: pd.DataFrame, episodes: pd.DataFrame, out: Path) -> list[tuple[str, str]]:
     """Write the PNGs; returns (file name, caption) in page order."""
     figures: list[tuple[str, str]] = []
+    lines = f"one line per {variant_title(runs)}"
+    seeds = int(runs.groupby(["cell", "variant"]).size().max())
 
     def save(name: str, fig, caption: str) -> None:
         (out / name).write_bytes(figure_png(fig, dpi=DPI))
@@ -133,7 +173,7 @@ def write_figures(runs: pd.DataFrame, progress: pd.DataFrame, episodes: pd.DataF
         cells = list(dict.fromkeys(runs.loc[group, "cell"]))
         if cells:
             save(f"success_{label}.png", plot_success_curves(curves[curves["task"].isin(cells)], ncols=3),
-                 f"Test success per epoch, {label.replace('_', ' ')}: median over 5 seeds, IQR shaded, one line per goal frame.")
+                 f"Test success per epoch, {label.replace('_', ' ')}: median over {seeds} seeds, IQR shaded, {lines}.")
 
     with_eps = runs[runs["has_episodes"]]
     max_step = with_eps.set_index("run")["eval.max_step_size"].astype(float)
@@ -143,9 +183,9 @@ def write_figures(runs: pd.DataFrame, progress: pd.DataFrame, episodes: pd.DataF
         if cell.startswith("RandomDirection"):
             continue  # 2-step episodes: the success table says it all
         save(f"metrics_{_slug(cell)}.png", plot_step_metrics(aggregate_metrics(steps[steps["cell"] == cell]), cell),
-             f"{cell}: the thesis's four per-step metrics of the evaluation episodes, one line per goal frame.")
+             f"{cell}: the thesis's four per-step metrics of the evaluation episodes, {lines}.")
 
-    # One octree plot per room cell and goal frame: the lowest seed's first evaluation episode.
+    # One octree plot per room cell and variant: the lowest seed's first evaluation episode.
     maps: dict[str, tuple] = {}  # cell -> (occupancy, max step): one map per cell, all frames share it
     firsts = with_eps[with_eps["task"] != "RandomDirection"].sort_values("seed").groupby(["cell", "variant"], sort=False).head(1)
     for _, run in tqdm(list(firsts.iterrows()), desc="octree plots", leave=False):
@@ -155,8 +195,8 @@ def write_figures(runs: pd.DataFrame, progress: pd.DataFrame, episodes: pd.DataF
         occupancy, max_step_size = maps[run["cell"]]
         eps = episodes[episodes["run"] == run["run"]]
         first = eps[eps["episode"] == eps["episode"].min()]
-        title = f"{run['cell']}, goal_frame={run['variant']}, seed {run['seed']}"
-        save(f"octree_{_slug(run['cell'])}_{run['variant']}.png",
+        title = f"{run['cell']}, {variant_column(run['variant'])}, seed {run['seed']}"
+        save(f"octree_{_slug(run['cell'])}_{_slug(run['variant'])}.png",
              plot_octree_episode(occupancy, first, max_step_size, title=title),
              f"{title}: first evaluation episode (blue steps, red crosses collisions, green goal).")
     return figures
@@ -171,12 +211,25 @@ def _git(*args: str) -> str:
 
 def _budget(runs: pd.DataFrame) -> str:
     done = runs[runs["status"] == "complete"]
+
+    def span(values: pd.Series, unit: str) -> str:
+        low, high = int(values.min()), int(values.max())
+        return f"{low:,} {unit}" if low == high else f"{low:,} to {high:,} {unit}"
+
     parts = []
     for label, group in (("RandomDirection", done[done["task"] == "RandomDirection"]), ("rooms", done[done["task"] != "RandomDirection"])):
         if len(group):
-            parts.append(f"{label}: {int(group['epochs_done'].median())} epochs, {int(group['updates'].median()):,} updates, "
-                         f"{int(group['env_steps'].median()):,} env steps (median run)")
+            parts.append(f"{label}: {span(group['epochs_done'], 'epochs')}, {span(group['updates'], 'updates')}, "
+                         f"{span(group['env_steps'], 'env steps')}")
     return "; ".join(parts)
+
+
+def _train_episodes(runs: pd.DataFrame) -> str:
+    """Training episodes per epoch (cycles x rollouts per cycle), as the runs' configs set them."""
+    if not {"protocol.n_cycles", "protocol.rollouts_per_cycle"} <= set(runs):
+        return "all"
+    per_epoch = (runs["protocol.n_cycles"] * runs["protocol.rollouts_per_cycle"]).dropna().astype(int).unique()
+    return " or ".join(map(str, sorted(per_epoch))) or "all"
 
 
 def _span(runs: pd.DataFrame) -> str:
@@ -194,7 +247,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
     runset = load_runs([sweep], progress_bar=True)
     if runset.runs.empty:
         raise AnalysisError(f"no usable runs under {sweep}")
-    runs = with_final_train_success(with_cells(runset.runs), runset.progress)
+    runs = with_final_train_success(with_cells(runset.runs, runset.config_keys), runset.progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("*.png"):
@@ -224,7 +277,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
         "",
         "## Final training success",
         "",
-        "The same runs' training episodes of the last epoch (20 episodes, exploration on: random_eps and Gaussian "
+        f"The same runs' training episodes of the last epoch ({_train_episodes(runs)} episodes, exploration on: random_eps and Gaussian "
         "noise_eps as configured). Where it is far above the test success, the deterministic policy fails where a "
         "noisy one gets through: see the collisions below.",
         "",

@@ -30,14 +30,16 @@ EPISODE_COLUMNS = ["episode", "t", "x", "y", "z", "ax", "ay", "az", "goal_x", "g
 def write_run(run_dir: Path, success: list[float], *, task: str = "RandomDirection",
               task_id: str = "octree/RandomDirectionSparseContinuous-v0", reward: str = "sparse",
               observation: str = "continuous", seed: int = 0, status: str | None = "complete",
-              episodes: pd.DataFrame | None = None, max_step_size: float = 1.0, goal_frame: str = "absolute") -> Path:
+              episodes: pd.DataFrame | None = None, max_step_size: float = 1.0, goal_frame: str = "absolute",
+              n_batches: int = 40) -> Path:
     """A run directory as octosweep.train writes it (status None: no result.json yet)."""
     run_dir.mkdir(parents=True)
     (run_dir / ".hydra").mkdir()
     config = {"name": "test", "seed": seed, "epochs": len(success), "reward_type": reward,
               "observation_type": observation, "goal_frame": goal_frame,
               "task": {"name": task, "id": task_id, "max_episode_steps": 2, "kwargs": {}},
-              "agent": {"name": "her_ddpg", "actor_lr": 1e-3}, "trial": {"number": None}}
+              "agent": {"name": "her_ddpg", "actor_lr": 1e-3}, "trial": {"number": None},
+              "protocol": {"n_cycles": 10, "rollouts_per_cycle": 2, "n_batches": n_batches}}
     (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
     n = len(success)
     progress = pd.DataFrame({c: np.arange(n, dtype=float) for c in PROGRESS_COLUMNS})

@@ -99,3 +99,24 @@ def test_cli_help_and_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main([str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: no run directories") and err.count("\n") == 1
+
+
+def test_a_study_of_one_frame_is_tabled_by_what_varies(tmp_path: Path) -> None:
+    # A budget study: one task and goal frame, protocol.n_batches 40 and 8, 3 seeds.
+    root = tmp_path / "budget"
+    for n_batches, success in ((40, 1.0), (8, 0.0)):
+        for seed in range(3):
+            write_run(root / "WallNear" / f"n{n_batches}_{seed}", [0.0, success], task="WallNear",
+                      task_id="octree/WallNear-v0", seed=seed, max_step_size=3.5, n_batches=n_batches,
+                      episodes=pd.DataFrame(WALL_EPISODES["absolute"]))
+    out = tmp_path / "results"
+    page = write_results(root, out, command="make budget").read_text()
+
+    assert table_rows(page, "## Final test success") == [["WallNear", "0 %", "0 [0, 0] (n=3)", "100 [100, 100] (n=3)"]]
+    assert "| protocol.n_batches=8 | protocol.n_batches=40 |" in page  # numeric order, not text order
+    assert "(20 episodes, exploration on" in page  # 10 cycles x 2 rollouts
+    evals = table_rows(page, "## Evaluation episodes")
+    assert [r[1] for r in evals] == ["protocol.n_batches=8", "protocol.n_batches=40"] and "| variant |" in page
+    assert "median over 3 seeds" in page
+    assert sorted(p.name for p in out.glob("octree_*.png")) == [
+        "octree_wallnear_protocol_n_batches_40.png", "octree_wallnear_protocol_n_batches_8.png"]

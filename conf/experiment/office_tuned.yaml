@@ -4,7 +4,9 @@
 #   python -m octosweep -m +experiment=office_tuned
 # Every trial of that search had test success 0 (its objective), so trial 3 is the one with
 # the highest training success (exploration on, mean of the last 5 epochs: 0.67; her_ddpg's
-# defaults: 0.40 median of the last epoch). Its measured result is in docs/results/office_tuned/.
+# defaults: 0.40 median of the last epoch). Measured on seeds 1-5 (docs/results/office_tuned/):
+# test success 0 [0, 0] %, training success 15 [0, 25] %, below the defaults' 40 [30, 45] %:
+# at this budget no trial learns Office, so the search ranked noise (README: the random search).
 defaults:
   - /budget: two_hours
   - override /task: office
