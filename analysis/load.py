@@ -285,7 +285,7 @@ _NON_CONFIG = (
 # goal frame or agent), in label order.
 VARIANT_KEYS = ("agent", "reward_type", "observation_type", "goal_frame")
 # Config keys that differ between runs without making them different experiments.
-NOT_A_VARIANT = re.compile(r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.)|(\.|^)seed$")
+_NOT_A_VARIANT = re.compile(r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.)|(\.|^)seed$")
 
 
 def differing_keys(runs: pd.DataFrame, keys: Sequence[str]) -> list[str]:
@@ -299,7 +299,7 @@ def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[st
     keys = differing_keys(runs, VARIANT_KEYS)
     if keys:
         return keys
-    return differing_keys(runs, [k for k in config_keys if not NOT_A_VARIANT.search(k)])
+    return differing_keys(runs, [k for k in config_keys if not _NOT_A_VARIANT.search(k)])
 
 
 def assign_variants(runs: pd.DataFrame, by: Sequence[str] | None = None, config_keys: Sequence[str] = ()) -> pd.DataFrame:

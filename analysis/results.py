@@ -30,7 +30,7 @@ from analysis.cli import run_command
 from analysis.curves import plot_success_curves, success_curves
 from analysis.env import make_eval_env
 from analysis.figures import figure_png
-from analysis.load import NOT_A_VARIANT, AnalysisError, load_runs
+from analysis.load import AnalysisError, load_runs, variant_keys
 from analysis.metrics import aggregate_metrics, plot_step_metrics, step_metrics
 from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.stats import THESIS_FINAL_SUCCESS
@@ -42,13 +42,12 @@ DPI = 60  # committed PNGs: readable, a few tens of kB each
 
 
 def _keys_varying_within_cells(runs: pd.DataFrame, config_keys: Sequence[str]) -> list[str]:
-    """The keys that tell a cell's runs apart, seeds aside: agent and goal frame where they
-    vary, else the config keys that do (see the module docstring)."""
-    def varies(key: str) -> bool:
-        return key in runs and bool((runs[key].astype(str).groupby(runs["cell"]).nunique() > 1).any())
-
-    return ([k for k in ("agent", "goal_frame") if varies(k)]
-            or [k for k in config_keys if not NOT_A_VARIANT.search(k) and varies(k)])
+    """The keys that tell a cell's runs apart, seeds aside: load.variant_keys within each
+    cell (agent and goal frame where they vary, else the config keys that do)."""
+    keys: dict[str, None] = {}
+    for _, group in runs.groupby("cell", sort=False):
+        keys.update(dict.fromkeys(variant_keys(group, config_keys)))
+    return list(keys)
 
 
 def with_cells(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> pd.DataFrame:

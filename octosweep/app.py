@@ -148,11 +148,10 @@ CODE_PATHS = ("envs", "octosweep", "conf", "hydra_plugins", "pyproject.toml")
 
 
 @functools.cache
-def source_commit() -> str | None:
-    """The git commit of octosweep's checkout, "-dirty" when the code or configs that a run
-    uses (CODE_PATHS, untracked files included) differ from it; None outside a git
-    checkout. Results pages name it beside their figures."""
-    root = Path(__file__).resolve().parent.parent
+def source_commit(root: Path = Path(__file__).resolve().parent.parent) -> str | None:
+    """The git commit of the checkout at ``root`` (octosweep's own), "-dirty" when the code
+    or configs that a run uses (CODE_PATHS, untracked files included) differ from it; None
+    outside a git checkout. Results pages name it beside their figures."""
 
     def git(*args: str) -> str:
         return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,

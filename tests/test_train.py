@@ -135,3 +135,26 @@ def test_evaluate_command_on_a_finished_run(tmp_path, tiny):
     bad = subprocess.run([sys.executable, "-m", "octosweep.evaluate", f"run_dir={tmp_path / 'none'}"],
                          cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "not a run directory" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_source_commit_is_dirty_only_for_what_a_run_uses(tmp_path):
+    from octosweep.app import source_commit
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                              capture_output=True, text=True, check=True).stdout.strip()
+
+    git("init", "-q")
+    (tmp_path / "conf").mkdir()
+    (tmp_path / "conf" / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "README.md").write_text("text\n")
+    git("add", ".")
+    git("commit", "-q", "-m", "first")
+    head = git("rev-parse", "--short", "HEAD")
+    (tmp_path / "README.md").write_text("edited\n")  # docs: the run's code is still HEAD's
+    assert source_commit.__wrapped__(tmp_path) == head
+    (tmp_path / "conf" / "new.yaml").write_text("x: 1\n")  # an untracked config a run may use
+    assert source_commit.__wrapped__(tmp_path) == f"{head}-dirty"
+    (tmp_path / "conf" / "new.yaml").unlink()
+    (tmp_path / "conf" / "config.yaml").write_text("seed: 1\n")  # a tracked config changed
+    assert source_commit.__wrapped__(tmp_path) == f"{head}-dirty"
