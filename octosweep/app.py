@@ -33,7 +33,7 @@ from octosweep.config import plain, solve_threshold, validate
 from octosweep.distributed import Comm, get_comm, rank_seed
 from octosweep.evaluate import write_episodes
 from octosweep.files import write_json, write_text
-from octosweep.objective import objective, solved_at, solved_summary
+from octosweep.objective import cost, objective, solved_at, solved_summary
 from octosweep.rundir import EpochRecord, RunDir
 from octosweep.trainer import Trainer
 from octosweep.trial import TrialReporter, open_trial
@@ -105,8 +105,7 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
     reporter = open_trial(cfg.trial) if writer else None
     if reporter is not None and trainer.records:  # resumed: the trial learns the epochs before
         reporter.publish([r.test_success for r in trainer.records])
-    pruned = False
-    solved = stops_solved(cfg, trainer.records)  # a run killed after its solving epoch is done
+    stop = stop_reason(cfg, trainer.records, reporter, comm)  # a run killed after its last epoch is done
     with tqdm(
         total=cfg.epochs,
         initial=trainer.epoch,
@@ -114,7 +113,7 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
         unit="epoch",
         disable=not (writer and show_progress(cfg)),
     ) as bar:
-        while trainer.epoch < cfg.epochs and not (pruned or solved):
+        while trainer.epoch < cfg.epochs and stop is None:
             record = trainer.run_epoch()
             if writer:
                 run_dir.save_epoch(trainer.records, trainer.state_dict())
@@ -125,21 +124,23 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
             bar.update(1)
             bar.set_postfix(test_success=f"{record.test_success:.2f}")
             log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
-            # Every rank sees the same (rank-averaged) test success, so they stop together.
-            solved = stops_solved(cfg, trainer.records)
-            pruned = pruned_by_trial(reporter, record, comm, last=solved or trainer.epoch >= cfg.epochs)
-        if solved:
+            stop = stop_reason(cfg, trainer.records, reporter, comm)
+            if pruned_by_trial(reporter, record, comm, last=stop is not None or trainer.epoch >= cfg.epochs):
+                stop = "pruned"
+        if stop == "solved":
             log.info(
                 "solved at epoch %d (stop.threshold %s for %d epochs): stopping",
                 trainer.epoch,
                 cfg.stop.threshold,
                 cfg.stop.patience,
             )
+        elif stop in ("max_cost", "beat_best"):
+            log.info("unsolved after epoch %d at its cost limit (stop.%s): stopping", trainer.epoch, stop)
 
     if writer:
-        if not pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
+        if stop != "pruned" and cfg.evaluate and cfg.task.eval_episodes > 0:
             write_episodes(run_dir, trainer.agent, cfg, seed)
-        write_result(cfg, run_dir, trainer, "pruned" if pruned else "complete")
+        write_result(cfg, run_dir, trainer, stop)
         if reporter is not None:
             reporter.finish()
     if board is not None:
@@ -152,6 +153,30 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
 def stops_solved(cfg: DictConfig, records: list[EpochRecord]) -> bool:
     """True once ``stop.threshold`` (when set) has held for ``stop.patience`` epochs."""
     return cfg.stop.threshold is not None and solved_at(records, cfg.stop.threshold, cfg.stop.patience) is not None
+
+
+def stop_reason(cfg: DictConfig, records: list[EpochRecord], reporter: TrialReporter | None, comm: Comm) -> str | None:
+    """Why the run ends after its last epoch in ``records``, before ``epochs`` runs out:
+    "solved" (``stop.threshold``), "max_cost" (it has cost ``stop.max_cost``) or "beat_best"
+    (``stop.beat_best`` times the best trial's time to solve); None: it goes on.
+
+    Every rank sees the same records (rank-summed costs, rank-averaged success), but only
+    rank 0 holds the trial: rank 0 decides on the cost limits and tells the others.
+    """
+    if not records:
+        return None
+    if stops_solved(cfg, records):
+        return "solved"
+    reason = 0.0  # 1: max_cost, 2: beat_best
+    if comm.rank == 0:
+        spent = cost(records[-1], plain(cfg.objective.unit))
+        best = reporter.best_value() if (reporter is not None and cfg.stop.beat_best is not None) else None
+        if cfg.stop.max_cost is not None and spent >= cfg.stop.max_cost:
+            reason = 1.0
+        elif best is not None and best < 0 and spent >= cfg.stop.beat_best * -best:
+            reason = 2.0
+    reason = float(comm.allreduce_sum(np.array([reason]))[0])
+    return {1.0: "max_cost", 2.0: "beat_best"}.get(reason)
 
 
 def pruned_by_trial(reporter: TrialReporter | None, record: EpochRecord, comm: Comm, last: bool) -> bool:
@@ -184,7 +209,9 @@ def show_progress(cfg: DictConfig) -> bool:
     return HydraConfig.get().mode != RunMode.MULTIRUN and sys.stderr.isatty()
 
 
-def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, status: str) -> None:
+def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, stop: str | None) -> None:
+    """``result.json``; ``stop`` is what ended the run early (:func:`stop_reason`, or
+    "pruned"), None when it ran every epoch."""
     records = trainer.records
     name = plain(cfg.objective.name)
     threshold, patience = solve_threshold(cfg), int(cfg.stop.patience)
@@ -195,13 +222,16 @@ def write_result(cfg: DictConfig, run_dir: RunDir, trainer: Trainer, status: str
         patience=patience,
         unit=plain(cfg.objective.unit),
         unsolved_penalty=cfg.objective.unsolved_penalty,
+        budget=cfg.stop.max_cost,
     )
     write_json(
         run_dir.result_json,
         {
-            "status": status,
+            "status": "pruned" if stop == "pruned" else "complete",
             "solved": solved_summary(records, threshold, patience),
             "stopped_when_solved": stops_solved(cfg, records),
+            # What ended it: "epochs" (all ran), "solved", "max_cost", "beat_best" or "pruned".
+            "stop_reason": stop or "epochs",
             "epochs": trainer.epoch,
             "final_test_success": records[-1].test_success if records else None,
             "best_test_success": max((r.test_success for r in records), default=None),

@@ -165,6 +165,15 @@ class StopConfig:
 
     threshold: Optional[float] = None  # null: run every epoch
     patience: int = 1
+    # Also end the run once it has cost this much, counted in objective.unit (checked after
+    # each epoch), whatever `epochs` says; null: epochs alone bound it. time_to_solve scores
+    # a run that ends unsolved as one that spent this whole budget, so that a cheap run that
+    # learnt nothing does not rank above a costly one that came close.
+    max_cost: Optional[float] = None
+    # In a sweep on time_to_solve: end a run still unsolved once it has cost this many times
+    # the best trial's time to solve so far: past that it can no longer help its trial beat
+    # the best one. null: off.
+    beat_best: Optional[float] = None
 
 
 @dataclass
@@ -277,6 +286,8 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "objective.unsolved_penalty": (lambda v: v >= 1, ">= 1"),
     "stop.threshold": (lambda v: v is None or 0 <= v <= 1, "in [0, 1] or null"),
     "stop.patience": (lambda v: v >= 1, ">= 1"),
+    "stop.max_cost": (lambda v: v is None or v > 0, "> 0 or null"),
+    "stop.beat_best": (lambda v: v is None or v >= 1, ">= 1 or null"),
     "mpi.ranks": (lambda v: v >= 1, ">= 1"),
     "mpi.check_every": (lambda v: v >= 1, ">= 1"),
 }
@@ -290,6 +301,11 @@ def validate(cfg: DictConfig) -> None:
         if not ok(value):
             raise ValueError(f"{key} must be {what}, got {value!r}")
     _validate_episode_end(cfg)
+    if cfg.stop.beat_best is not None and plain(cfg.objective.name) != "time_to_solve":
+        raise ValueError(
+            "stop.beat_best needs objective.name=time_to_solve (it compares times to solve), "
+            f"got {plain(cfg.objective.name)!r}"
+        )
 
 
 def _validate_episode_end(cfg: DictConfig) -> None:

@@ -45,19 +45,31 @@ def solved_summary(records: Sequence[EpochRecord], threshold: float, patience: i
     return {"threshold": threshold, "patience": patience, **costs}
 
 
-def time_to_solve(
-    records: Sequence[EpochRecord], threshold: float, patience: int, unit: str, unsolved_penalty: float
-) -> float:
-    """Minus the cost in ``unit`` until solved. A run never solved ran its whole budget, and
-    scores minus that budget times ``unsolved_penalty - final test success``: below every
-    solved run (for a penalty of 2 or more), and the closer it came, the higher."""
+def cost(record: EpochRecord | Solved, unit: str) -> float:
+    """What the run had cost by the end of ``record``'s epoch, in ``unit``."""
     if unit not in UNITS:
         raise ValueError(f"objective.unit must be one of {UNITS}, got {unit!r}")
+    return float(getattr(record, unit))
+
+
+def time_to_solve(
+    records: Sequence[EpochRecord],
+    threshold: float,
+    patience: int,
+    unit: str,
+    unsolved_penalty: float,
+    budget: float | None = None,
+) -> float:
+    """Minus the cost in ``unit`` until solved. A run never solved spent its whole budget
+    (``budget`` in ``unit`` where the run had one, ``stop.max_cost``; else what it ran), and
+    scores minus that budget times ``unsolved_penalty - final test success``: below every
+    solved run (for a penalty of 2 or more), and the closer it came, the higher."""
     solved = solved_at(records, threshold, patience)
     if solved is not None:
-        return -float(getattr(solved, unit))
+        return -cost(solved, unit)
     last = records[-1]
-    return -float(getattr(last, unit)) * (unsolved_penalty - last.test_success)
+    spent = cost(last, unit) if budget is None else float(budget)
+    return -spent * (unsolved_penalty - last.test_success)
 
 
 def objective(
@@ -68,6 +80,7 @@ def objective(
     patience: int = 1,
     unit: str = "wall_s",
     unsolved_penalty: float = 2.0,
+    budget: float | None = None,
 ) -> float:
     """``last5_mean``: mean test success over the last 5 epochs; ``auc``: mean test success
     over all epochs (area under the success curve per epoch); ``time_to_solve``: see
@@ -80,5 +93,5 @@ def objective(
     if name == "auc":
         return sum(success) / len(success)
     if name == "time_to_solve":
-        return time_to_solve(records, threshold, patience, unit, unsolved_penalty)
+        return time_to_solve(records, threshold, patience, unit, unsolved_penalty, budget)
     raise ValueError(f"objective.name must be last5_mean, auc or time_to_solve, got {name!r}")

@@ -59,6 +59,13 @@ class TrialReporter:
     def number(self) -> int:
         return self.trial.number
 
+    def best_value(self) -> float | None:
+        """The study's best value so far (its finished trials'), or None before the first."""
+        try:
+            return float(self.trial.study.best_value)
+        except ValueError:  # no complete trial yet
+            return None
+
     def publish(self, values: Sequence[float], done: bool = False) -> None:
         """This member's values of epochs 1..n (a resumed or finished run states its past)."""
         self._values = [float(v) for v in values]

@@ -54,6 +54,13 @@ def test_time_to_solve_ranks_unsolved_runs_below_solved_ones_by_how_close_they_c
     assert time_to_solve(far, 0.9, 1, "wall_s", 2.0) == pytest.approx(-4.5 * 1.9)
     # Solved at the last epoch of the same budget still beats the closest unsolved run.
     assert time_to_solve(records(0.0, 0.0, 0.9), 0.9, 1, "wall_s", 2.0) > time_to_solve(close, 0.9, 1, "wall_s", 2.0)
+    # With a budget (stop.max_cost) an unsolved run scores that budget, not what it ran: a
+    # cheap run that learnt nothing ranks below a costly one that came close.
+    assert time_to_solve(far, 0.9, 1, "wall_s", 2.0, budget=10.0) == pytest.approx(-10.0 * 1.9)
+    assert time_to_solve(records(0.1, 0.6), 0.9, 1, "wall_s", 2.0, budget=10.0) > time_to_solve(
+        records(0.0), 0.9, 1, "wall_s", 2.0, budget=10.0
+    )
+    assert time_to_solve(solved, 0.9, 1, "wall_s", 2.0, budget=10.0) == -3.0  # solved: its own cost
     assert objective(solved, "time_to_solve", threshold=0.9, unit="updates") == -20.0
     assert math.isnan(objective([], "time_to_solve"))
     with pytest.raises(ValueError, match="objective.unit"):
@@ -114,3 +121,67 @@ def test_a_run_killed_after_its_solving_epoch_resumes_to_its_end(tmp_path):
     again = result(run_dir)
     assert len(pd.read_csv(run_dir / "progress.csv")) == 1  # no epoch trained again
     assert again["solved"] == first["solved"] and again["epochs"] == 1
+
+
+def test_a_run_ends_unsolved_at_its_cost_limit_and_scores_the_whole_budget(tmp_path):
+    run_dir = tmp_path / "run"
+    per_epoch = 2 * 2  # n_cycles x n_batches updates
+    value = run_job(
+        run_dir,
+        *TINY,
+        "epochs=10",
+        "stop.threshold=1.0",
+        "stop.patience=20",  # never met within 10 epochs: the cost limit ends it
+        f"stop.max_cost={2.5 * per_epoch}",
+        "objective.name=time_to_solve",
+        "objective.unit=updates",
+    )
+    got, progress = result(run_dir), pd.read_csv(run_dir / "progress.csv")
+    # The limit is checked after each epoch: epoch 3 is the first at or past 10 updates.
+    assert got["epochs"] == 3 and len(progress) == 3 and got["stop_reason"] == "max_cost"
+    assert got["status"] == "complete" and got["solved"]["epoch"] is None
+    final = progress.test_success.iloc[-1]
+    assert value == got["objective"]["value"] == pytest.approx(-2.5 * per_epoch * (2.0 - final))
+
+
+def test_beat_best_ends_a_run_that_can_no_longer_beat_the_best_trial(tmp_path):
+    import optuna
+
+    from octosweep.app import stop_reason
+    from octosweep.distributed import LocalComm
+    from octosweep.trial import open_trial
+
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.create_study(study_name="s", storage=url, direction="maximize")
+    job = {"storage": url, "study_name": "s", "number": study.ask().number}
+    cfg = compose_stop_cfg("stop.beat_best=1.5", "objective.name=time_to_solve", "objective.unit=updates")
+    reporter = open_trial(job)
+    assert reporter is not None and reporter.best_value() is None
+    assert stop_reason(cfg, records(0.0, 0.0), reporter, LocalComm()) is None  # no best trial yet
+    study.add_trial(optuna.trial.create_trial(value=-12.0))  # solved in 12 updates (median of its seeds)
+    assert reporter.best_value() == -12.0
+    assert stop_reason(cfg, records(0.0), reporter, LocalComm()) is None  # 10 updates < 1.5 x 12
+    assert stop_reason(cfg, records(0.0, 0.0), reporter, LocalComm()) == "beat_best"  # 20 >= 18
+    # Solved runs stop as solved; outside a sweep the rule has nothing to compare with.
+    solved_cfg = compose_stop_cfg("stop.beat_best=1.5", "stop.threshold=0.5", "objective.name=time_to_solve")
+    assert stop_reason(solved_cfg, records(0.0, 0.9), reporter, LocalComm()) == "solved"
+    assert stop_reason(cfg, records(0.0, 0.0), None, LocalComm()) is None
+
+
+def test_beat_best_needs_the_time_to_solve_objective():
+    from octosweep.config import validate
+
+    with pytest.raises(ValueError, match="stop.beat_best needs objective.name=time_to_solve"):
+        validate(compose_stop_cfg("stop.beat_best=2"))
+    with pytest.raises(ValueError, match="stop.max_cost must be > 0 or null, got -1"):
+        validate(compose_stop_cfg("stop.max_cost=-1"))
+
+
+def compose_stop_cfg(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from octosweep.config import CONF_DIR, register_schema
+
+    register_schema()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose("config", overrides=list(overrides))

@@ -2,10 +2,12 @@
 # A search for what solves the hardest tasks fastest: WallFar and Office in the absolute
 # frame, each trial's params on both tasks x 3 seeds (1000-1002, apart from the evaluation
 # seeds), its value the median time to solve (CPU seconds) of those 6 runs. A run stops once
-# its test success holds 0.9 for 2 epochs; a run never solved scores its budget x (2 - final
-# success), so unsolved trials still rank by how close they came. The median pruner cuts a
-# trial whose 6 runs' median test success falls behind, epoch by epoch. Random for the first
-# 8 trials, then TPE.
+# its test success holds 0.9 for 2 epochs. Its budget is CPU time, not epochs (a small
+# network runs more epochs in it than a big one): 150 CPU seconds, and once some trial has
+# solved, 1.5 x the best trial's time to solve (a run slower than that cannot make its trial
+# the best). A run never solved scores its budget x (2 - final success), so unsolved trials
+# rank by how close they came. The median pruner cuts a trial whose 6 runs' median test
+# success falls behind, epoch by epoch. Random for the first 8 trials, then TPE.
 #   python -m octosweep -m +search=solve_fast
 # Study and run dirs in multirun/solve_fast; the same command resumes it.
 defaults:
@@ -15,15 +17,15 @@ defaults:
 
 name: solve_fast
 goal_frame: absolute
-# Epochs of 10 cycles, up to 25 (10,000 updates at 40 batches per cycle, a third of what
-# her_ddpg's defaults need on WallFar): a configuration 3x faster than the defaults solves
-# within it, and stop-when-solved ends such runs sooner.
-epochs: 25
+# Epochs of 10 cycles; the CPU budget below ends a run long before 100 of them.
+epochs: 100
 protocol:
   n_cycles: 10
 stop:
   threshold: 0.9
-  patience: 2    # WallFar's test success flips 0 / 1 before it settles
+  patience: 2     # WallFar's test success flips 0 / 1 before it settles
+  max_cost: 150   # CPU seconds (objective.unit)
+  beat_best: 1.5
 objective:
   name: time_to_solve
   unit: cpu_s     # wall seconds would count whatever else shares this machine
@@ -34,7 +36,7 @@ hydra:
     ranks: 1
   sweeper:
     study_name: ${name}
-    n_trials: 30
+    n_trials: 24
     n_jobs: 1        # one trial's 6 runs at a time, two runs at once
     seeds_per_trial: 3
     variants: [task=wall_far, task=office]
