@@ -25,6 +25,8 @@ def evaluation_steps(runs: pd.DataFrame, episodes: pd.DataFrame, columns: Sequen
     """The evaluation steps of ``runs`` with the four step metrics and the runs' ``columns``
     (e.g. task, cell, variant), in the order of ``runs`` (then episode and step)."""
     mine = episodes[episodes["run"].isin(runs["run"])]
+    if mine.empty:  # no run was evaluated (evaluate=false): no steps
+        return runs[["run", *columns]].iloc[:0]
     return runs[["run", *columns]].merge(step_metrics(mine, max_step_sizes(runs)), on="run")
 
 

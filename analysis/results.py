@@ -34,7 +34,7 @@ from analysis.load import AnalysisError, load_runs, variant_keys
 from analysis.metrics import aggregate_metrics, plot_step_metrics
 from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.prepare import evaluation_steps, first_episode, short_episodes
-from analysis.stats import THESIS_FINAL_SUCCESS
+from analysis.stats import THESIS_FINAL_SUCCESS, format_time_to_solve_table, time_to_solve_table
 from envs.options import GoalFrame, names
 
 GOAL_FRAMES = names(GoalFrame)
@@ -324,6 +324,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
         "",
         markdown_table(success_markdown(runs)),
         "",
+        *time_to_solve_section(runs),
         "## Final training success",
         "",
         f"The same runs' training episodes of the last epoch ({_train_episodes(runs)} episodes, "
@@ -335,12 +336,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
         "",
         "## Evaluation episodes",
         "",
-        "After training: 100 episodes on the randomized tasks, 1 on the fixed ones, per seed, pooled over seeds. "
-        "Cosine: between the action and the goal direction (1 = straight at it). Magnitude ratio: |action| over the "
-        "goal offset clipped to the max step (1 = the optimal step in free space).",
-        "",
-        markdown_table(evaluation_metrics(runs[runs["has_episodes"]], runset.episodes)),
-        "",
+        *evaluation_section(runs[runs["has_episodes"]], runset.episodes),
         "## Figures",
         "",
     ]
@@ -349,6 +345,39 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
     index = out / "README.md"
     index.write_text("\n".join(page))
     return index
+
+
+def evaluation_section(evaluated: pd.DataFrame, episodes: pd.DataFrame) -> list[str]:
+    """The page's evaluation-episodes table, or a line saying there were none."""
+    if evaluated.empty:
+        return ["None: the runs were not evaluated (`evaluate=false`).", ""]
+    return [
+        "After training: 100 episodes on the randomized tasks, 1 on the fixed ones, per seed, pooled over seeds. "
+        "Cosine: between the action and the goal direction (1 = straight at it). Magnitude ratio: |action| over the "
+        "goal offset clipped to the max step (1 = the optimal step in free space).",
+        "",
+        markdown_table(evaluation_metrics(evaluated, episodes)),
+        "",
+    ]
+
+
+def time_to_solve_section(runs: pd.DataFrame) -> list[str]:
+    """The page's time-to-solve table, where the runs record when they solved (none else)."""
+    table = time_to_solve_table(runs)
+    if table.empty:
+        return []
+    threshold = ", ".join(f"{t:g}" for t in sorted(table["threshold"].unique()))
+    return [
+        "## Time to solve",
+        "",
+        f"Until test success first held {threshold} (for the runs' `stop.patience` epochs): median [25th, 75th "
+        "percentile] over seeds; a run never solved counts as slower than every solved one, and a quantile that "
+        "falls on unsolved runs shows '-'. Wall and CPU seconds include the epochs' test rollouts; env steps are "
+        "summed over MPI ranks.",
+        "",
+        markdown_table(format_time_to_solve_table(table)),
+        "",
+    ]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

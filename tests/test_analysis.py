@@ -51,8 +51,10 @@ def write_run(
     max_step_size: float = 1.0,
     goal_frame: str = "absolute",
     n_batches: int = 40,
+    solved: dict | None = None,
 ) -> Path:
-    """A run directory as octosweep.train writes it (status None: no result.json yet)."""
+    """A run directory as octosweep.train writes it (status None: no result.json yet;
+    ``solved``: result.json's record of when it solved, absent by default)."""
     run_dir.mkdir(parents=True)
     (run_dir / ".hydra").mkdir()
     config = {
@@ -87,6 +89,7 @@ def write_run(
                     "seed": seed,
                     "command": "test",
                     "versions": {},
+                    **({} if solved is None else {"solved": solved}),
                 }
             )
         )

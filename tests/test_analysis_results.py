@@ -149,3 +149,37 @@ def test_a_study_of_one_frame_is_tabled_by_what_varies(tmp_path: Path) -> None:
         "octree_wallnear_protocol_n_batches_40.png",
         "octree_wallnear_protocol_n_batches_8.png",
     ]
+
+
+def test_runs_that_record_when_they_solved_get_a_time_to_solve_table(tmp_path: Path) -> None:
+    root = tmp_path / "solve"
+    # her_fast solves at 10, 20 and 30 updates; her_ddpg at 200 and never.
+    for agent, epochs in (("fast", (1, 2, 3)), ("ddpg", (20, None))):
+        for seed, epoch in enumerate(epochs):
+            costs = dict.fromkeys(("epoch", "updates", "env_steps", "wall_s", "cpu_s"))
+            if epoch is not None:
+                costs = {"epoch": epoch, "updates": 10 * epoch, "env_steps": 100 * epoch, "wall_s": 1.0 * epoch}
+                costs["cpu_s"] = 0.5 * epoch
+            write_run(
+                root / "WallFar" / f"{agent}_{seed}",
+                [0.0, 1.0 if epoch else 0.0],
+                task="WallFar",
+                task_id="octree/WallFar-v0",
+                seed=seed,
+                n_batches=8 if agent == "fast" else 40,
+                solved={"threshold": 0.9, "patience": 2, **costs},
+            )
+    page = write_results(root, tmp_path / "out", command="make solve").read_text()
+    rows = table_rows(page, "## Time to solve")
+    assert "held 0.9" in page
+    assert "None: the runs were not evaluated" in page  # no episodes.parquet: no table, no crash
+    by_variant = {r[1]: r for r in rows}
+    assert by_variant["protocol.n_batches=8"][2:] == [
+        "3 / 3",
+        "2.0 [1.5, 2.5]",
+        "1.0 [0.8, 1.2]",
+        "20.0 [15.0, 25.0]",
+        "200 [150, 250]",
+    ]
+    # Half its runs unsolved: the median falls between the solved run and the unsolved one.
+    assert by_variant["protocol.n_batches=40"][2] == "1 / 2" and by_variant["protocol.n_batches=40"][3].startswith("-")
