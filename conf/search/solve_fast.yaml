@@ -3,11 +3,11 @@
 # frame, each trial's params on both tasks x 3 seeds (1000-1002, apart from the evaluation
 # seeds), its value the median time to solve (CPU seconds) of those 6 runs. A run stops once
 # its test success holds 0.9 for 2 epochs. Its budget is CPU time, not epochs (a small
-# network runs more epochs in it than a big one): 150 CPU seconds, and once some trial has
+# network runs more epochs in it than a big one): 90 CPU seconds, and once some trial has
 # solved, 1.5 x the best trial's time to solve (a run slower than that cannot make its trial
 # the best). A run never solved scores its budget x (2 - final success), so unsolved trials
 # rank by how close they came. The median pruner cuts a trial whose 6 runs' median test
-# success falls behind, epoch by epoch. Random for the first 8 trials, then TPE.
+# success falls behind, epoch by epoch. Random for the first 6 trials, then TPE.
 #   python -m octosweep -m +search=solve_fast
 # Study and run dirs in multirun/solve_fast; the same command resumes it.
 defaults:
@@ -24,7 +24,7 @@ protocol:
 stop:
   threshold: 0.9
   patience: 2     # WallFar's test success flips 0 / 1 before it settles
-  max_cost: 150   # CPU seconds (objective.unit)
+  max_cost: 90    # CPU seconds (objective.unit)
   beat_best: 1.5
 objective:
   name: time_to_solve
@@ -36,7 +36,7 @@ hydra:
     ranks: 1
   sweeper:
     study_name: ${name}
-    n_trials: 24
+    n_trials: 16
     n_jobs: 1        # one trial's 6 runs at a time, two runs at once
     seeds_per_trial: 3
     variants: [task=wall_far, task=office]
@@ -45,7 +45,7 @@ hydra:
     sampler:
       name: tpe
       seed: 0
-      n_startup_trials: 8
+      n_startup_trials: 6
     pruner:
       name: median
       n_startup_trials: 4
