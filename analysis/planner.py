@@ -55,7 +55,8 @@ class VoxelPlanner:
         self.free = np.asarray(world.is_free(self.centres.reshape(-1, 3)), dtype=bool).reshape(self.shape)
         self.mask = self._edge_mask()
         self.labels = _kernels()["labels"](self.mask, _flat_steps(self.shape))
-        self._dist = np.full(self.free.size, np.inf)  # the search's buffer, left all inf after each query
+        # The search's buffers (g and h per cell), left all inf and NaN after each query.
+        self._dist, self._h = np.full(self.free.size, np.inf), np.full(self.free.size, np.nan)
 
     def _collides_many(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         batched = getattr(getattr(self.world, "world", None), "collides", None)  # envs' OctreeWorld
@@ -117,6 +118,7 @@ class VoxelPlanner:
                 _flat_steps(self.shape),
                 self.voxel * np.sqrt((_NEIGHBOURS != 0).sum(axis=1)),
                 self._dist,
+                self._h,
             )
         )
 
@@ -130,21 +132,23 @@ def _flat_steps(shape: tuple[int, ...]) -> np.ndarray:
     return (_NEIGHBOURS * np.array([shape[1] * shape[2], shape[2], 1])).sum(axis=1).astype(np.int64)
 
 
-def _search(mask, shape, voxel, sources, source_g, exits, exit_len, steps, step_len, dist):
+def _search(mask, shape, voxel, sources, source_g, exits, exit_len, steps, step_len, dist, dist_h):
     """A* over the clear edges of ``mask`` from the sources (initial costs source_g) to any of the
     exits (plus exit_len). The heuristic is consistent, so the answer is the exact shortest path
     (the first planner's, which used the straight distance to the goal, a looser bound that
     searched far more cells). A binary heap ordered by f, the deeper entry first on a tie, stale
-    entries skipped; ``dist`` is all inf on entry and is left so."""
+    entries skipped; ``dist`` is all inf and ``dist_h`` (each node's h) all NaN on entry, and
+    both are left so."""
     cand_n = np.empty(max(26, len(sources)), np.int64)
     cand_g = np.empty(max(26, len(sources)))
     cand_n[: len(sources)] = sources
     cand_g[: len(sources)] = source_g
     n_cand = len(sources)
+    ny, nz, nyz = shape[1], shape[2], shape[1] * shape[2]
+    exit_i, exit_j, exit_k = exits // nyz, (exits // nz) % ny, exits % nz
     heap_f, heap_g, heap_n = np.empty(4096), np.empty(4096), np.empty(4096, np.int64)
     touched = np.empty(4096, np.int64)
     size, n_touched, best = 0, 0, np.inf
-    ny, nz, nyz = shape[1], shape[2], shape[1] * shape[2]
     while True:
         for c in range(n_cand):
             node, g = cand_n[c], cand_g[c]
@@ -159,15 +163,18 @@ def _search(mask, shape, voxel, sources, source_g, exits, exit_len, steps, step_
                 n_touched += 1
             dist[node] = g
             # h: the fewest grid moves to an exit (the 26-connected grid's own metric, which
-            # every path of moves is at least) plus that exit's last straight move.
-            h = np.inf
-            for e in range(len(exits)):
-                d1 = abs(node // nyz - exits[e] // nyz)
-                d2 = abs((node // nz) % ny - (exits[e] // nz) % ny)
-                d3 = abs(node % nz - exits[e] % nz)
-                lo, hi = min(d1, d2, d3), max(d1, d2, d3)
-                mid = d1 + d2 + d3 - lo - hi
-                h = min(h, voxel * (_SQRT3 * lo + _SQRT2 * (mid - lo) + (hi - mid)) + exit_len[e])
+            # every path of moves is at least) plus that exit's last straight move; a node
+            # reached again by a shorter path keeps the h of its first visit.
+            h = dist_h[node]
+            if h != h:  # NaN: not computed in this query
+                i, j, k = node // nyz, (node // nz) % ny, node % nz
+                h = np.inf
+                for e in range(len(exits)):
+                    d1, d2, d3 = abs(i - exit_i[e]), abs(j - exit_j[e]), abs(k - exit_k[e])
+                    lo, hi = min(d1, d2, d3), max(d1, d2, d3)
+                    mid = d1 + d2 + d3 - lo - hi
+                    h = min(h, voxel * (_SQRT3 * lo + _SQRT2 * (mid - lo) + (hi - mid)) + exit_len[e])
+                dist_h[node] = h
             f = g + h
             if size == len(heap_f):
                 grown_f, grown_g, grown_n = np.empty(2 * size), np.empty(2 * size), np.empty(2 * size, np.int64)
@@ -224,6 +231,7 @@ def _search(mask, shape, voxel, sources, source_g, exits, exit_len, steps, step_
                 n_cand += 1
     for t in range(n_touched):
         dist[touched[t]] = np.inf
+        dist_h[touched[t]] = np.nan
     return best
 
 
