@@ -1,0 +1,30 @@
+# @package _global_
+# The tuned preset against the defaults, side by side: agent=her_fast (conf/agent/her_fast.yaml,
+# from the solve_fast search) and her_ddpg on the six room and Office tasks and RandomDirection
+# (sparse, continuous; the thesis's cells, +cell) in the absolute frame, on 5 seeds (0-4; the search ran on 1000-1002).
+# Every run stops once its test success holds 0.9 for 2 epochs, within budget=long (15 epochs
+# of 50 cycles: her_ddpg's 30,000 updates, which solve the wall tasks and Office).
+# Each seed's pair of runs runs at once, two runs at a time, so both see the same machine.
+#   python -m octosweep -m +experiment=time_to_solve
+#   python -m analysis.results multirun/time_to_solve --out docs/results/time_to_solve \
+#     --command "python -m octosweep -m +experiment=time_to_solve"
+defaults:
+  - /budget: long
+  - override /hydra/launcher: mpi
+
+name: time_to_solve
+goal_frame: absolute
+stop:
+  threshold: 0.9
+  patience: 2
+hydra:
+  launcher:
+    max_parallel: 2
+    ranks: 1
+  sweeper:
+    params:
+      # Seeds slowest and the agent fastest: a seed's two runs side by side, and a killed
+      # sweep leaves whole seeds of every task done.
+      seed: 0,1,2,3,4
+      +cell: office,wall_far,wall_blind,wall_near,empty_randomized,empty_deterministic,random_direction_sparse_continuous
+      agent: her_fast,her_ddpg
