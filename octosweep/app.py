@@ -2,8 +2,11 @@
 
 ``train_app`` is the task function behind ``python -m octosweep``: it validates the config,
 hands the job to ``mpiexec`` when ``mpi.ranks > 1``, skips a finished run, resumes a killed
-one from its last complete epoch, trains epoch by epoch (reporting to an Optuna trial when
+one from its last checkpoint, trains epoch by epoch (reporting to an Optuna trial when
 the sweeper set one), evaluates the final policy and returns the run's objective.
+
+A preemption signal (``octosweep.preemption``) makes the run checkpoint at the next cycle
+boundary and end as requeued; the same command then resumes it where it stopped.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from octosweep.distributed import Comm, get_comm, rank_seed
 from octosweep.evaluate import write_episodes
 from octosweep.files import write_json, write_text
 from octosweep.objective import objective, solved_at, solved_summary
+from octosweep.preemption import PreemptionGuard
 from octosweep.rundir import EpochRecord, RunDir
 from octosweep.trainer import Trainer
 from octosweep.trial import TrialReporter, open_trial
@@ -85,10 +89,24 @@ def finished_objective(run_dir: RunDir) -> float:
 
 
 def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
-    """Train on this rank; rank 0 writes the run directory after every epoch, and at the end
-    its evaluation and ``result.json``, which the ranks wait for (one end for the job).
-    Returns the communicator the ranks trained with."""
-    comm = get_comm(cfg.mpi.grad_reduce)
+    """Train on this rank; every rank checkpoints after every epoch (rank 0 writes the
+    progress), and at the end rank 0 writes the evaluation and ``result.json``, which the
+    ranks wait for (one end for the job). Returns the communicator the ranks trained with.
+
+    On a preemption signal every rank checkpoints at the same cycle boundary and the process
+    ends as :meth:`PreemptionGuard.end_preempted` says (requeued)."""
+    with PreemptionGuard() as guard:
+        comm = get_comm(cfg.mpi.grad_reduce)
+        return _train(cfg, run_dir, comm, guard)
+
+
+def preempted(guard: PreemptionGuard, comm: Comm) -> bool:
+    """Whether any rank got a preemption signal: a collective, so that all ranks stop at the
+    same cycle boundary (one small allreduce per cycle)."""
+    return bool(comm.allreduce_sum(np.array([float(guard.requested)]))[0])
+
+
+def _train(cfg: DictConfig, run_dir: RunDir, comm: Comm, guard: PreemptionGuard) -> Comm:
     writer = comm.rank == 0
     seed = rank_seed(cfg.seed, comm.rank)
     th.set_num_threads(cfg.torch_threads)
@@ -98,15 +116,15 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
 
     board = open_tensorboard(cfg, run_dir, writer)
     trainer = Trainer(cfg, comm, seed)
-    state = run_dir.load_checkpoint()
-    if state is not None:
-        trainer.load_state_dict(state)
-        log.info("resuming %s after epoch %d", run_dir.path, trainer.epoch)
+    fall_back = plain(cfg.resume.on_bad_checkpoint) == "previous"
+    if run_dir.resume(trainer.load_state_dict, comm, fall_back=fall_back):
+        log.info("resuming %s after epoch %d, cycle %d", run_dir.path, trainer.epoch, trainer.cycle)
     reporter = open_trial(cfg.trial) if writer else None
     if reporter is not None and trainer.records:  # resumed: the trial learns the epochs before
         reporter.publish([r.test_success for r in trainer.records])
-    pruned = False
+    pruned = stopped = False
     solved = stops_solved(cfg, trainer.records)  # a run killed after its solving epoch is done
+    stop = functools.partial(preempted, guard, comm)
     with tqdm(
         total=cfg.epochs,
         initial=trainer.epoch,
@@ -115,9 +133,15 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
         disable=not (writer and show_progress(cfg)),
     ) as bar:
         while trainer.epoch < cfg.epochs and not (pruned or solved):
-            record = trainer.run_epoch()
-            if writer:
-                run_dir.save_epoch(trainer.records, trainer.state_dict())
+            # At an epoch's start the state is the one on disk (just saved, or resumed from).
+            stopped = stop()
+            if stopped:
+                break
+            record = trainer.run_epoch(stop)
+            run_dir.save(trainer.records, trainer.state_dict(), comm)
+            if record is None:  # stopped inside the epoch: saved at that cycle
+                stopped = True
+                break
             if board is not None:
                 for key, value in dataclasses.asdict(record).items():
                     board.record(f"progress/{key}", value)
@@ -136,10 +160,21 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
                 cfg.stop.patience,
             )
 
+    if stopped:
+        log.warning(
+            "preempted (signal %s): checkpointed after epoch %d, cycle %d; the same command resumes",
+            guard.signum,
+            trainer.epoch,
+            trainer.cycle,
+        )
+        trainer.close()
+        comm.barrier()
+        guard.end_preempted()
     if writer:
         if not pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
             write_episodes(run_dir, trainer.agent, cfg, seed)
         write_result(cfg, run_dir, trainer, "pruned" if pruned else "complete")
+        run_dir.drop_previous()  # only a resume needs the set before
         if reporter is not None:
             reporter.finish()
     if board is not None:

@@ -175,6 +175,20 @@ class MPIConfig:
     check_every: int = 1000
 
 
+class BadCheckpoint(str, Enum):
+    """What a resume does when a checkpoint file is unusable (truncated, corrupted, tampered)."""
+
+    fail = "fail"  # a one-line error naming the file
+    previous = "previous"  # go back to the set before it (one epoch or a few cycles earlier)
+
+
+@dataclass
+class ResumeConfig:
+    """How a killed or preempted run continues from its checkpoints (octosweep.rundir)."""
+
+    on_bad_checkpoint: BadCheckpoint = BadCheckpoint.fail
+
+
 @dataclass
 class TrialConfig:
     """Set by the Optuna sweeper for each job; null in plain runs."""
@@ -202,6 +216,7 @@ class Config:
     stop: StopConfig = field(default_factory=StopConfig)
     mpi: MPIConfig = field(default_factory=MPIConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
+    resume: ResumeConfig = field(default_factory=ResumeConfig)
     # Intra-op threads per process; 1 lets parallel jobs or ranks share the cores.
     torch_threads: int = 1
     # Evaluate the final policy and write episodes.parquet.

@@ -9,8 +9,15 @@ then reads the finished run's result like any other.
 Faults end the whole job within seconds: a rank whose task raises prints
 ``rank K failed: <error>`` and calls ``MPI_Abort`` (:class:`RankGuard`), and ``mpiexec``
 kills the other ranks; ``python -m mpi4py`` does the same for errors outside the task. The
-front then raises an error naming the rank. The run directory keeps its last complete epoch,
+front then raises an error naming the rank. The run directory keeps its last checkpoint,
 so the same command resumes it.
+
+Preemption: the front passes SIGTERM, SIGUSR1 and SIGUSR2 on to the ranks as SIGUSR1, which
+mpich's ``mpiexec`` (hydra) forwards to every rank (it forwards SIGTERM too, but dies of
+SIGUSR2, having no handler for it; so it starts with SIGUSR2 ignored, and lives through a
+scheduler that signals every process of the job). The ranks checkpoint at the same cycle
+boundary and exit with ``REQUEUE_EXIT_CODE``; the front then ends the same way
+(``PreemptionGuard.end_preempted``: submitit's handler where it had one, else that code).
 
 This module does not import torch, so the front stays light and Hydra's callback is cheap.
 """
@@ -21,6 +28,7 @@ import logging
 import os
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import traceback
@@ -34,6 +42,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from octosweep.jobs import app_command, callback_override, child_overrides
+from octosweep.preemption import REQUEUE_EXIT_CODE, PreemptionGuard
 
 if TYPE_CHECKING:
     from mpi4py import MPI
@@ -90,25 +99,43 @@ def mpiexec_command(ranks: int, python_args: list[str]) -> list[str]:
     return [str(MPIEXEC), "-n", str(ranks), *extra, sys.executable, "-m", "mpi4py", *python_args]
 
 
+def _ignore_sigusr2() -> None:
+    signal.signal(signal.SIGUSR2, signal.SIG_IGN)  # inherited through exec; the ranks set their own
+
+
 def run_ranks(command: list[str], ranks: int) -> None:
-    """Run ``command`` (an mpiexec line), passing its output through; raise if it fails."""
+    """Run ``command`` (an mpiexec line), passing its output through; raise if it fails, or
+    end as preempted (:mod:`octosweep.preemption`) when the ranks did."""
     tail: deque[bytes] = deque()
     size = 0
-    proc = subprocess.Popen(command, stderr=subprocess.PIPE)
-    assert proc.stderr is not None  # stderr=PIPE
-    try:
-        # Raw chunks, not lines: progress bars redraw with carriage returns.
-        while chunk := os.read(proc.stderr.fileno(), 65536):
-            _stderr_write(chunk)
-            tail.append(chunk)
-            size += len(chunk)
-            while size - len(tail[0]) > OUTPUT_TAIL_BYTES:
-                size -= len(tail.popleft())
-        code = proc.wait()
-    except BaseException:
-        proc.terminate()  # mpiexec passes the signal on to every rank
-        proc.wait()
-        raise
+    procs: list[subprocess.Popen] = []
+
+    def forward(signum: int) -> None:
+        for proc in procs:  # none yet: the guard's flag is passed on once mpiexec runs
+            proc.send_signal(signal.SIGUSR1)
+
+    with PreemptionGuard(on_signal=forward) as guard:
+        proc = subprocess.Popen(command, stderr=subprocess.PIPE, preexec_fn=_ignore_sigusr2)
+        procs.append(proc)
+        if guard.requested:
+            forward(signal.SIGUSR1)
+        assert proc.stderr is not None  # stderr=PIPE
+        try:
+            # Raw chunks, not lines: progress bars redraw with carriage returns.
+            while chunk := os.read(proc.stderr.fileno(), 65536):
+                _stderr_write(chunk)
+                tail.append(chunk)
+                size += len(chunk)
+                while size - len(tail[0]) > OUTPUT_TAIL_BYTES:
+                    size -= len(tail.popleft())
+            code = proc.wait()
+        except BaseException:
+            proc.terminate()  # mpiexec passes the signal on to every rank
+            proc.wait()
+            raise
+        if code == REQUEUE_EXIT_CODE:  # the ranks checkpointed on a preemption signal
+            log.warning("the ranks checkpointed on a preemption signal; the same command resumes the run")
+            guard.end_preempted()
     if code == 0:
         return
     failures = FAILURE_LINE.findall(b"".join(tail).decode(errors="replace"))

@@ -12,6 +12,10 @@ place with SB3's own goal sampler, normalises each key once and hands the arrays
 without copying. It draws the same random numbers in the
 same order as SB3's ``sample`` and returns the same batch (the same rows, real ones first,
 the same values bit for bit); tests/test_fast_paths.py checks that against SB3's own code.
+
+A checkpoint holds the buffer as :meth:`FilledHerReplayBuffer.state_dict` gives it: the
+filled rows only (``[0, pos)`` until the buffer wraps, then all of them) as tensors that
+share the arrays' memory, and the positions and episode bookkeeping as plain values.
 """
 
 from __future__ import annotations
@@ -31,6 +35,13 @@ def _flat(array: np.ndarray) -> np.ndarray:
     return array.reshape(array.shape[0] * array.shape[1], *array.shape[2:])
 
 
+# The per-transition arrays a checkpoint holds (``observations`` and ``next_observations``
+# are dicts of them, one per key); SB3's ``infos`` is left out: it stays empty unless
+# copy_info_dict, which the agents never set.
+_ARRAYS = ("actions", "rewards", "dones", "timeouts", "ep_start", "ep_length")
+_DICT_ARRAYS = ("observations", "next_observations")
+
+
 class FilledHerReplayBuffer(HerReplayBuffer):
     """``HerReplayBuffer`` whose sampling cost grows with the batch, not with the buffer."""
 
@@ -47,6 +58,62 @@ class FilledHerReplayBuffer(HerReplayBuffer):
     def reset(self) -> None:
         self._valid = None
         super().reset()
+
+    def state_dict(self) -> dict[str, Any]:
+        """The buffer's content as tensors and plain values, for ``torch.save``: the filled
+        rows only, as tensors over the arrays' own memory (nothing is copied)."""
+        if self.copy_info_dict:
+            raise NotImplementedError("a checkpoint does not hold the info dicts that copy_info_dict keeps")
+        rows = self.buffer_size if self.full else self.pos
+        state: dict[str, Any] = {
+            "buffer_size": self.buffer_size,
+            "n_envs": self.n_envs,
+            "pos": int(self.pos),
+            "full": bool(self.full),
+            "current_ep_start": th.from_numpy(self._current_ep_start.copy()),
+        }
+        for name in _ARRAYS:
+            state[name] = th.from_numpy(getattr(self, name)[:rows])
+        for name in _DICT_ARRAYS:
+            state[name] = {key: th.from_numpy(value[:rows]) for key, value in getattr(self, name).items()}
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` gave; raises ``ValueError`` saying what does not
+        fit (another buffer size, number of envs or observation space)."""
+        for name in ("buffer_size", "n_envs"):
+            if state[name] != getattr(self, name):
+                raise ValueError(f"its replay buffer has {name} {state[name]}, this run's has {getattr(self, name)}")
+        pos, full = int(state["pos"]), bool(state["full"])
+        rows = self.buffer_size if full else pos
+        if self.pos or self.full:  # loaded into before: rows past the new fill must be empty again
+            self._clear()
+        targets = [(name, getattr(self, name), state[name]) for name in _ARRAYS]
+        for name in _DICT_ARRAYS:
+            arrays = getattr(self, name)
+            if set(state[name]) != set(arrays):
+                raise ValueError(f"its replay buffer has {name} keys {sorted(state[name])}, this run's {sorted(arrays)}")
+            targets += [(f"{name}[{key}]", arrays[key], state[name][key]) for key in arrays]
+        for name, array, tensor in targets:
+            source = tensor.numpy()
+            if source.shape != (rows, *array.shape[1:]) or source.dtype != array.dtype:
+                raise ValueError(
+                    f"its replay {name} is {source.dtype}{list(source.shape)}, "
+                    f"this run's {array.dtype}{[rows, *array.shape[1:]]}"
+                )
+            array[:rows] = source
+        self._current_ep_start[:] = state["current_ep_start"].numpy()
+        self.pos, self.full = pos, full
+        self._valid = None
+
+    def _clear(self) -> None:
+        for name in _ARRAYS:
+            getattr(self, name)[:] = 0
+        for name in _DICT_ARRAYS:
+            for array in getattr(self, name).values():
+                array[:] = 0
+        self._current_ep_start[:] = 0
+        self.pos, self.full = 0, False
 
     def valid_indices(self) -> np.ndarray:
         """What SB3's ``sample`` computes as ``valid_indices``, kept until the next ``add``."""

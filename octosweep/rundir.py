@@ -1,22 +1,44 @@
 """What a run leaves in its directory, written so that a kill at any moment loses at most
-the epoch in progress: every file is written atomically (``octosweep.files``).
+what came after its last checkpoint: every file is written atomically (``octosweep.files``).
 
 Layout (see docs/CONTRACTS.md): ``config.yaml``, ``progress.csv``, ``result.json``,
-``checkpoints/last.pt``, ``episodes.parquet`` + ``evaluation.json``.
+``checkpoints/``, ``episodes.parquet`` + ``evaluation.json``.
+
+Checkpoints. Every rank saves its own state (its replay buffer above all); rank 0's file,
+``checkpoints/last.pt``, is written last, once every other rank's file of the same point
+(``checkpoints/rank<k>.epoch<e>.cycle<c>.pt``) is complete, so it is what commits a set.
+The set before stays (``previous.pt``, and each rank's file of that point), both for a kill
+in the middle of a save and for ``resume.on_bad_checkpoint=previous``. Every file records
+the point it was taken at and the number of ranks, and a resume checks that they match.
+
+A checkpoint in a shared run directory is input that anybody with write access to it could
+have changed: it holds tensors and plain values only and is read with
+``torch.load(weights_only=True)`` after its zip members' CRCs are checked, and whatever is
+wrong with it ends in a one-line :class:`CheckpointError` naming the file.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import pickle
+import zipfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
+import numpy as np
 import pandas as pd
 import torch
 
+from octosweep.distributed import Comm, LocalComm
 from octosweep.files import atomic_write, write_text
+
+log = logging.getLogger(__name__)
+
+# Raised with every change to what a checkpoint holds; a file of another format is refused.
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass
@@ -40,12 +62,56 @@ class EpochRecord:
 
 PROGRESS_COLUMNS = [f.name for f in fields(EpochRecord)]
 
+Point = tuple[int, int]  # (epochs done, cycles done of the next): where a checkpoint was taken
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed from (truncated, corrupted, tampered with, of
+    another format or of another run); the message names the file. A ValueError: the app
+    reports it in one line, as a user's mistake."""
+
+
+def read_checkpoint(path: Path, verify: bool = True) -> dict[str, Any]:
+    """The state in checkpoint file ``path``, read safely (tensors and plain values only);
+    :class:`CheckpointError` if it is not a whole checkpoint of this format. ``verify=False``
+    skips reading every byte for the CRCs, for a look at its plain values only."""
+    if verify:
+        try:
+            with zipfile.ZipFile(path) as archive:
+                damaged = archive.testzip()  # torch's reader checks no CRC: a flipped byte would load
+        except (zipfile.BadZipFile, OSError, EOFError) as error:
+            raise CheckpointError(f"{path}: truncated or not a checkpoint ({error})") from None
+        if damaged is not None:
+            raise CheckpointError(f"{path}: corrupted (its member {damaged} fails its CRC check)")
+    try:
+        # mmap: the replay tensors are read once, where the buffer copies them in.
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(
+            f"{path}: holds objects other than tensors and plain values; refused (loading them could run code)"
+        ) from None
+    except (RuntimeError, OSError, EOFError, ValueError) as error:
+        raise CheckpointError(f"{path}: unreadable ({str(error).splitlines()[0]})") from None
+    found = state.get("format") if isinstance(state, dict) else None
+    if found != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path}: checkpoint format {found!r}, this octosweep reads {CHECKPOINT_FORMAT} (written by another version?)"
+        )
+    return state
+
+
+def point_of(state: dict[str, Any]) -> Point:
+    return int(state["epoch"]), int(state["cycle"])
+
 
 class RunDir:
     """The run directory of one training run (written by rank 0 only)."""
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
+        # This rank's points of the newest committed sets (saved or resumed from): its files
+        # of these stay, older ones go.
+        self._committed: list[Point] = []
 
     @property
     def progress_csv(self) -> Path:
@@ -57,7 +123,17 @@ class RunDir:
 
     @property
     def checkpoint(self) -> Path:
+        """Rank 0's newest checkpoint: the one that commits a set."""
         return self.path / "checkpoints" / "last.pt"
+
+    @property
+    def previous_checkpoint(self) -> Path:
+        """Rank 0's checkpoint before :attr:`checkpoint`."""
+        return self.path / "checkpoints" / "previous.pt"
+
+    def rank_checkpoint(self, rank: int, point: Point) -> Path:
+        """The checkpoint of rank ``rank`` > 0 taken at ``point``."""
+        return self.path / "checkpoints" / f"rank{rank}.epoch{point[0]}.cycle{point[1]}.pt"
 
     def result(self) -> dict[str, Any] | None:
         """The finished run's result, or None while it is not finished."""
@@ -65,12 +141,102 @@ class RunDir:
             return None
         return json.loads(self.result_json.read_text())
 
-    def save_epoch(self, records: list[EpochRecord], checkpoint: dict[str, Any]) -> None:
-        """Persist an epoch: the checkpoint first, then the progress that it accounts for."""
-        atomic_write(self.checkpoint, lambda f: torch.save(checkpoint, f))
-        frame = pd.DataFrame([asdict(r) for r in records], columns=PROGRESS_COLUMNS)
-        write_text(self.progress_csv, frame.to_csv(index=False))
+    def save(self, records: list[EpochRecord], state: dict[str, Any], comm: Comm | None = None) -> None:
+        """Save every rank's checkpoint (all ranks call this together), then rank 0 writes
+        the progress that it accounts for.
 
+        A kill at any moment leaves a complete set: rank 0's newest file names a point whose
+        files all exist (each rank keeps its files of the two newest committed points).
+        """
+        comm = comm or LocalComm()
+        point = point_of(state)
+        state = {**state, "format": CHECKPOINT_FORMAT, "rank": comm.rank, "ranks": comm.size}
+        if comm.rank > 0:
+            _save(self.rank_checkpoint(comm.rank, point), state)
+        comm.barrier()  # every other rank's file of this point is complete
+        if comm.rank == 0:
+            if self.checkpoint.exists():
+                os.replace(self.checkpoint, self.previous_checkpoint)
+            _save(self.checkpoint, state)  # commits the set
+            frame = pd.DataFrame([asdict(r) for r in records], columns=PROGRESS_COLUMNS)
+            write_text(self.progress_csv, frame.to_csv(index=False))
+        comm.barrier()
+        if comm.rank > 0:
+            self._prune(comm.rank, keep={point, *self._committed[-1:]})
+        self._committed = [*self._committed[-1:], point]
+
+    def _prune(self, rank: int, keep: set[Point]) -> None:
+        for path in self.path.glob(f"checkpoints/rank{rank}.epoch*.cycle*.pt"):
+            if path not in {self.rank_checkpoint(rank, p) for p in keep}:
+                path.unlink(missing_ok=True)
+
+    def resume(
+        self, load: Callable[[dict[str, Any]], None], comm: Comm | None = None, fall_back: bool = False
+    ) -> bool:
+        """Load this rank's state of the newest checkpoint set with ``load`` (all ranks call
+        this together); False when the run has none.
+
+        If any rank's file is unusable, or ``load`` refuses it, that rank raises
+        :class:`CheckpointError` naming it (the others wait for the abort that follows), or
+        with ``fall_back`` every rank goes back to the set before, once.
+        """
+        comm = comm or LocalComm()
+        head = self.checkpoint if self.checkpoint.exists() else self.previous_checkpoint
+        if not head.exists():
+            return False
+        error = self._try_resume(head, load, comm)
+        if self._any_failed(error, comm):
+            if not fall_back or head == self.previous_checkpoint or not self.previous_checkpoint.exists():
+                self._stop_on(error, comm)
+            if comm.rank == 0:
+                log.warning("%s; resuming from the checkpoint before it (resume.on_bad_checkpoint=previous)", error)
+            self._set_aside(head, comm)
+            error = self._try_resume(self.previous_checkpoint, load, comm)
+            if self._any_failed(error, comm):
+                self._stop_on(error, comm)
+        return True
+
+    def _try_resume(self, head: Path, load: Callable[[dict[str, Any]], None], comm: Comm) -> CheckpointError | None:
+        path = head
+        try:
+            head_state = read_checkpoint(head, verify=comm.rank == 0)  # the others need its point only
+            point, ranks = point_of(head_state), int(head_state["ranks"])
+            if ranks != comm.size:
+                raise CheckpointError(f"{head}: written by a run on {ranks} MPI rank(s); resume it with mpi.ranks={ranks}")
+            path = head if comm.rank == 0 else self.rank_checkpoint(comm.rank, point)
+            state = head_state if comm.rank == 0 else read_checkpoint(path)
+            if (point_of(state), state["rank"], state["ranks"]) != (point, comm.rank, ranks):
+                raise CheckpointError(f"{path}: not rank {comm.rank}'s of the set that {head} commits")
+            try:
+                load(state)
+            except (KeyError, ValueError, RuntimeError, TypeError) as error:
+                raise CheckpointError(f"{path}: does not fit this run ({error})") from None
+        except CheckpointError as error:
+            return error
+        self._committed = [point]
+        log.info("resumed rank %d from %s (epoch %d, cycle %d)", comm.rank, path, *point)
+        return None
+
+    @staticmethod
+    def _any_failed(error: CheckpointError | None, comm: Comm) -> bool:
+        return bool(comm.allreduce_sum(np.array([float(error is not None)]))[0])
+
+    @staticmethod
+    def _stop_on(error: CheckpointError | None, comm: Comm) -> None:
+        if error is not None:
+            raise error
+        # Another rank's file is bad: its error ends the job (mpi_run.RankGuard aborts the
+        # world), which this barrier, never completed, waits for.
+        comm.barrier()
+        raise CheckpointError("another rank's checkpoint is unusable")
+
+    def _set_aside(self, head: Path, comm: Comm) -> None:
+        """Rename the head of the set that could not be resumed to ``last.pt.bad`` (kept to be
+        looked at): the next save would otherwise rotate it in as the set before. The other
+        ranks' files of that set go with the next save's pruning."""
+        comm.barrier()  # every rank has read the head
+        if comm.rank == 0:
+            os.replace(head, head.with_name(head.name + ".bad"))
     def records(self) -> list[EpochRecord]:
         """The epochs in progress.csv (none before the first epoch ends)."""
         if not self.progress_csv.exists():
@@ -79,6 +245,21 @@ class RunDir:
         return [EpochRecord(**row) for row in frame[PROGRESS_COLUMNS].to_dict("records")]
 
     def load_checkpoint(self) -> dict[str, Any] | None:
+        """Rank 0's newest state (a finished or killed run's policy), or None without one."""
         if not self.checkpoint.exists():
             return None
-        return torch.load(self.checkpoint, weights_only=False)
+        return read_checkpoint(self.checkpoint)
+
+    def drop_previous(self) -> None:
+        """Delete the set before the newest (a finished run is never resumed): rank 0 only,
+        after every rank's last save."""
+        self.previous_checkpoint.unlink(missing_ok=True)
+        if self.checkpoint.exists():
+            point = point_of(read_checkpoint(self.checkpoint, verify=False))
+            for path in self.path.glob("checkpoints/rank*.epoch*.cycle*.pt"):
+                if not path.name.endswith(f".epoch{point[0]}.cycle{point[1]}.pt"):
+                    path.unlink(missing_ok=True)
+
+
+def _save(path: Path, state: dict[str, Any]) -> None:
+    atomic_write(path, lambda f: torch.save(state, f))

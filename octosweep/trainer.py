@@ -4,8 +4,9 @@ An epoch is ``n_cycles`` cycles; a cycle collects ``rollouts_per_cycle`` episode
 with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
 replay buffer, runs ``n_batches`` gradient steps and Polyak-averages the targets once. At the
 end of an epoch ``n_test_rollouts`` deterministic episodes give the test success rate
-(averaged over ranks). A run is a loop of epochs that can stop after any of them
-(checkpoint) and continue later from exactly that state.
+(averaged over ranks). A run is a loop of epochs that can stop after any cycle of them
+(checkpoint: :meth:`Trainer.state_dict`, the replay buffer and the generators' states
+included) and continue later from exactly that state.
 
 Every batch of episodes, training, test or evaluation (octosweep.evaluate), is stepped by
 :func:`run_rollout`; a :class:`StepRecorder` keeps what its caller needs of the steps. What
@@ -26,13 +27,14 @@ import torch as th
 from omegaconf import DictConfig, OmegaConf
 from stable_baselines3.common.save_util import recursive_getattr
 
-from octosweep.agents import HerAgent, make_agent
+from octosweep.agents import HerAgent, UpdateStats, make_agent
 from octosweep.config import Config
 from octosweep.distributed import Comm, LocalComm
 from octosweep.environment import SB3VectorEnv, make_vector_env
 from octosweep.normalizer import ObsGoalNormalizer
 from octosweep.rundir import EpochRecord, RunDir
-from octosweep.seeding import SEED_STREAM, TEST_STREAM, stream_seed
+from octosweep.replay import FilledHerReplayBuffer
+from octosweep.seeding import SEED_STREAM, TEST_STREAM, generator_states, restore_generators, stream_seed
 
 
 @dataclass
@@ -162,6 +164,10 @@ class Trainer:
         self.noise_eps, self.random_eps = float(agent.noise_eps), float(agent.random_eps)
         self.rng = np.random.default_rng(seed)  # reseeded every epoch
         self.epoch = 0
+        # The epoch in progress: cycles done, and what its progress row will average.
+        self.cycle = 0
+        self.train_successes: list[float] = []
+        self.stats: list[UpdateStats] = []
         self.env_steps = 0
         self.records: list[EpochRecord] = []
         self.wall_s = 0.0
@@ -200,35 +206,47 @@ class Trainer:
             for i in np.flatnonzero(~dones):
                 infos[i]["TimeLimit.truncated"] = True
             dones = np.ones_like(dones)
-        assert self.agent.replay_buffer is not None  # SB3 makes it in the agent's setup
-        self.agent.replay_buffer.add(obs, next_obs, actions, rewards, dones, infos)
+        self.replay_buffer.add(obs, next_obs, actions, rewards, dones, infos)
         self.env_steps += len(actions)
 
     # --- epochs ---------------------------------------------------------------------------
 
-    def run_epoch(self) -> EpochRecord:
-        """One epoch of the protocol; returns (and remembers) its progress row."""
+    def run_epoch(self, stop: Callable[[], bool] | None = None) -> EpochRecord | None:
+        """One epoch of the protocol (the rest of it, after a resume inside it); returns (and
+        remembers) its progress row.
+
+        ``stop`` is asked after every cycle but the last (every rank together: it may be a
+        collective); when it says True the epoch pauses there and this returns None, with
+        ``state_dict`` holding the epoch so far.
+        """
         start, cpu_start = time.perf_counter(), time.process_time()
-        self._seed_epoch()
+        if self.cycle == 0:  # inside an epoch, the generators are the checkpoint's
+            self._seed_epoch()
+            self.train_successes, self.stats = [], []
         protocol = self.cfg.protocol
-        train = RolloutResult()
-        stats = []
-        for cycle in range(protocol.n_cycles):
-            result = self.rollout(self.train_env, stream_seed(self.seed, self.epoch, cycle), train=True)
-            train.successes += result.successes
-            self.normalizer.sync(self.comm)
-            stats += self.agent.train_batches(protocol.n_batches, protocol.batch_size)
-            self.agent.end_cycle()
-            self._check_identical()
-        test = self.rollout(self.test_env, stream_seed(self.seed, self.epoch, TEST_STREAM), train=False)
+        try:
+            while self.cycle < protocol.n_cycles:
+                result = self.rollout(self.train_env, stream_seed(self.seed, self.epoch, self.cycle), train=True)
+                self.train_successes += result.successes
+                self.normalizer.sync(self.comm)
+                self.stats += self.agent.train_batches(protocol.n_batches, protocol.batch_size)
+                self.agent.end_cycle()
+                self._check_identical()
+                self.cycle += 1
+                if self.cycle < protocol.n_cycles and stop is not None and stop():
+                    return None
+            test = self.rollout(self.test_env, stream_seed(self.seed, self.epoch, TEST_STREAM), train=False)
+        finally:
+            self.wall_s += time.perf_counter() - start
+            self.cpu_s += time.process_time() - cpu_start
         self.epoch += 1
-        self.wall_s += time.perf_counter() - start
-        self.cpu_s += time.process_time() - cpu_start
+        self.cycle = 0
+        stats = self.stats
         record = EpochRecord(
             epoch=self.epoch,
             env_steps=int(self.comm.allreduce_sum(np.array([self.env_steps]))[0]),
             updates=self.updates,
-            train_success=self.comm.mean(_mean(train.successes)),
+            train_success=self.comm.mean(_mean(self.train_successes)),
             test_success=self.comm.mean(_mean(test.successes)),
             test_mean_return=self.comm.mean(_mean(test.returns)),
             actor_loss=_mean([s.actor_loss for s in stats if not np.isnan(s.actor_loss)]),
@@ -271,11 +289,19 @@ class Trainer:
 
     # --- checkpoints ----------------------------------------------------------------------
 
+    @property
+    def replay_buffer(self) -> FilledHerReplayBuffer:
+        assert self.agent.replay_buffer is not None  # SB3 makes it in the agent's setup
+        return cast(FilledHerReplayBuffer, self.agent.replay_buffer)
+
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue after this epoch, but the replay buffer (which the
-        next cycle refills) and the random generators (reseeded from the epoch number)."""
+        """Everything this rank needs to continue from here (after ``epoch`` epochs and
+        ``cycle`` cycles of the next) as the uninterrupted run would: tensors and plain
+        values only, for ``torch.load(weights_only=True)``. The replay tensors share the
+        buffer's memory: save the state before training on."""
         return {
             "epoch": self.epoch,
+            "cycle": self.cycle,
             "env_steps": self.env_steps,
             "updates": self.updates,
             "wall_s": self.wall_s,
@@ -286,12 +312,22 @@ class Trainer:
             "torch_variables": {
                 name: recursive_getattr(self.agent, name).detach() for name in _torch_variables(self.agent)
             },
-            "normalizer": self.normalizer.state_dict(),
+            "normalizer": {name: (th.from_numpy(total), count) for name, (total, count) in self.normalizer.state_dict().items()},
+            "epoch_so_far": {
+                "train_successes": list(self.train_successes),
+                "stats": [vars(s) for s in self.stats],
+            },
+            # At an epoch's start _seed_epoch replaces them; inside one they are its draws so far.
+            "generators": generator_states(self.rng),
+            "replay": self.replay_buffer.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state`` (:meth:`state_dict`'s); raises ``ValueError`` or
+        ``KeyError`` where it does not fit this trainer."""
         agent = self.agent
-        self.epoch, self.env_steps, self.wall_s = state["epoch"], state["env_steps"], state["wall_s"]
+        self.epoch, self.cycle = state["epoch"], state["cycle"]
+        self.env_steps, self.wall_s = state["env_steps"], state["wall_s"]
         self.cpu_s = state["cpu_s"]
         self.updates = state["updates"]
         self.records = [EpochRecord(**r) for r in state["records"]]
@@ -299,7 +335,12 @@ class Trainer:
         with th.no_grad():  # in place: SAC's entropy optimizer holds log_ent_coef itself
             for name, value in state["torch_variables"].items():
                 recursive_getattr(agent, name).copy_(value)
-        self.normalizer.load_state_dict(state["normalizer"])
+        self.normalizer.load_state_dict({name: (total.numpy(), count) for name, (total, count) in state["normalizer"].items()})
+        so_far = state["epoch_so_far"]
+        self.train_successes = list(so_far["train_successes"])
+        self.stats = [UpdateStats(**s) for s in so_far["stats"]]
+        self.rng = restore_generators(state["generators"])
+        self.replay_buffer.load_state_dict(state["replay"])
 
     @classmethod
     def from_run_dir(cls, run_dir: RunDir) -> Trainer:
@@ -311,7 +352,7 @@ class Trainer:
         cfg = cast(DictConfig, OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(config_file)))
         state = run_dir.load_checkpoint()
         if state is None:
-            raise FileNotFoundError(f"{run_dir.checkpoint} not found: the run has no finished epoch")
+            raise FileNotFoundError(f"{run_dir.checkpoint} not found: the run has no checkpoint")
         trainer = cls(cfg, LocalComm(), cfg.seed)
         trainer.load_state_dict(state)
         return trainer

@@ -47,7 +47,7 @@ def test_a_resumed_trainer_is_the_saved_one(tmp_path, algo):
     saved = Trainer(cfg, LocalComm(), seed=0)
     saved.run_epoch()
     run_dir = RunDir(tmp_path)
-    run_dir.save_epoch(saved.records, saved.state_dict())
+    run_dir.save(saved.records, saved.state_dict())
     resumed = Trainer(cfg, LocalComm(), seed=0)
     resumed.load_state_dict(run_dir.load_checkpoint())
 
