@@ -92,7 +92,7 @@ class FilledHerReplayBuffer(HerReplayBuffer):
         for name in _DICT_ARRAYS:
             arrays = getattr(self, name)
             if set(state[name]) != set(arrays):
-                raise ValueError(f"its replay buffer has {name} keys {sorted(state[name])}, this run's {sorted(arrays)}")
+                raise ValueError(f"its replay {name} has keys {sorted(state[name])}, this run's {sorted(arrays)}")
             targets += [(f"{name}[{key}]", arrays[key], state[name][key]) for key in arrays]
         for name, array, tensor in targets:
             source = tensor.numpy()

@@ -95,7 +95,7 @@ def read_checkpoint(path: Path, verify: bool = True) -> dict[str, Any]:
     found = state.get("format") if isinstance(state, dict) else None
     if found != CHECKPOINT_FORMAT:
         raise CheckpointError(
-            f"{path}: checkpoint format {found!r}, this octosweep reads {CHECKPOINT_FORMAT} (written by another version?)"
+            f"{path}: checkpoint format {found!r}, this octosweep reads {CHECKPOINT_FORMAT} (another version's?)"
         )
     return state
 
@@ -170,9 +170,7 @@ class RunDir:
             if path not in {self.rank_checkpoint(rank, p) for p in keep}:
                 path.unlink(missing_ok=True)
 
-    def resume(
-        self, load: Callable[[dict[str, Any]], None], comm: Comm | None = None, fall_back: bool = False
-    ) -> bool:
+    def resume(self, load: Callable[[dict[str, Any]], None], comm: Comm | None = None, fall_back: bool = False) -> bool:
         """Load this rank's state of the newest checkpoint set with ``load`` (all ranks call
         this together); False when the run has none.
 
@@ -202,7 +200,7 @@ class RunDir:
             head_state = read_checkpoint(head, verify=comm.rank == 0)  # the others need its point only
             point, ranks = point_of(head_state), int(head_state["ranks"])
             if ranks != comm.size:
-                raise CheckpointError(f"{head}: written by a run on {ranks} MPI rank(s); resume it with mpi.ranks={ranks}")
+                raise CheckpointError(f"{head}: written by a run on {ranks} MPI rank(s); resume with mpi.ranks={ranks}")
             path = head if comm.rank == 0 else self.rank_checkpoint(comm.rank, point)
             state = head_state if comm.rank == 0 else read_checkpoint(path)
             if (point_of(state), state["rank"], state["ranks"]) != (point, comm.rank, ranks):
@@ -237,6 +235,7 @@ class RunDir:
         comm.barrier()  # every rank has read the head
         if comm.rank == 0:
             os.replace(head, head.with_name(head.name + ".bad"))
+
     def records(self) -> list[EpochRecord]:
         """The epochs in progress.csv (none before the first epoch ends)."""
         if not self.progress_csv.exists():

@@ -32,8 +32,8 @@ from octosweep.config import Config
 from octosweep.distributed import Comm, LocalComm
 from octosweep.environment import SB3VectorEnv, make_vector_env
 from octosweep.normalizer import ObsGoalNormalizer
-from octosweep.rundir import EpochRecord, RunDir
 from octosweep.replay import FilledHerReplayBuffer
+from octosweep.rundir import EpochRecord, RunDir
 from octosweep.seeding import SEED_STREAM, TEST_STREAM, generator_states, restore_generators, stream_seed
 
 
@@ -312,11 +312,8 @@ class Trainer:
             "torch_variables": {
                 name: recursive_getattr(self.agent, name).detach() for name in _torch_variables(self.agent)
             },
-            "normalizer": {name: (th.from_numpy(total), count) for name, (total, count) in self.normalizer.state_dict().items()},
-            "epoch_so_far": {
-                "train_successes": list(self.train_successes),
-                "stats": [vars(s) for s in self.stats],
-            },
+            "normalizer": {name: (th.from_numpy(t), n) for name, (t, n) in self.normalizer.state_dict().items()},
+            "epoch_so_far": {"train_successes": list(self.train_successes), "stats": [vars(s) for s in self.stats]},
             # At an epoch's start _seed_epoch replaces them; inside one they are its draws so far.
             "generators": generator_states(self.rng),
             "replay": self.replay_buffer.state_dict(),
@@ -335,7 +332,7 @@ class Trainer:
         with th.no_grad():  # in place: SAC's entropy optimizer holds log_ent_coef itself
             for name, value in state["torch_variables"].items():
                 recursive_getattr(agent, name).copy_(value)
-        self.normalizer.load_state_dict({name: (total.numpy(), count) for name, (total, count) in state["normalizer"].items()})
+        self.normalizer.load_state_dict({name: (t.numpy(), n) for name, (t, n) in state["normalizer"].items()})
         so_far = state["epoch_so_far"]
         self.train_successes = list(so_far["train_successes"])
         self.stats = [UpdateStats(**s) for s in so_far["stats"]]

@@ -1,0 +1,118 @@
+"""Exact resume, in this process: a run stopped after any cycle (by a real preemption
+signal, at a chosen point) and resumed writes the progress.csv of a run never stopped.
+
+tests/test_preemption.py sends the signals from outside to real processes (1 and 2 ranks),
+and kills one; these cover the points inside and between epochs, for every agent.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from conftest import TINY, run_job
+
+from octosweep.preemption import REQUEUE_EXIT_CODE
+from octosweep.rundir import RunDir, point_of, read_checkpoint
+from octosweep.trainer import Trainer
+
+EPOCHS = 3
+N_CYCLES = 3  # a stop inside an epoch has cycles on both sides of it
+RUN = [*TINY, f"protocol.n_cycles={N_CYCLES}", f"epochs={EPOCHS}", "evaluate=false"]
+
+
+def progress(run_dir: Path) -> pd.DataFrame:
+    """progress.csv without its timings (the one thing a resumed run may change)."""
+    return pd.read_csv(run_dir / "progress.csv").drop(columns=["wall_s", "cpu_s"])
+
+
+_uninterrupted: dict[str, pd.DataFrame] = {}
+
+
+def uninterrupted(algo: str, tmp_path_factory: pytest.TempPathFactory) -> pd.DataFrame:
+    """The progress of the run never stopped (one run per agent and test session)."""
+    if algo not in _uninterrupted:
+        run_dir = tmp_path_factory.mktemp(f"uninterrupted-{algo}")
+        run_job(run_dir, *RUN, f"agent={algo}")
+        _uninterrupted[algo] = progress(run_dir)
+    return _uninterrupted[algo]
+
+
+def signal_after_rollouts(monkeypatch: pytest.MonkeyPatch, n: int, signum: int = signal.SIGUSR1) -> None:
+    """The process signals itself (a real signal, to the run's real handler) at the end of
+    its ``n``-th training rollout, i.e. inside cycle n (counted from 1 over the run)."""
+    rollout = Trainer.rollout
+    done = []
+
+    def counting(self, env, reset_seed, train):
+        result = rollout(self, env, reset_seed, train)
+        if train:
+            done.append(1)
+            if len(done) == n:
+                signal.raise_signal(signum)
+        return result
+
+    monkeypatch.setattr(Trainer, "rollout", counting)
+
+
+@pytest.mark.parametrize(
+    ("algo", "rollouts", "point"),
+    [
+        ("her_ddpg", 2, (0, 2)),  # inside the first epoch
+        ("her_ddpg", 3, (1, 0)),  # in its last cycle: the epoch ends, then the run stops
+        ("her_ddpg", 5, (1, 2)),  # inside the second epoch, replay and normaliser filled
+        ("her_td3", 5, (1, 2)),
+        ("her_sac", 5, (1, 2)),
+    ],
+)
+def test_a_run_stopped_by_a_signal_resumes_as_if_never_stopped(
+    tmp_path, tmp_path_factory, monkeypatch, algo, rollouts, point
+):
+    run_dir = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        signal_after_rollouts(patch, rollouts)
+        with pytest.raises(SystemExit) as stopped:
+            run_job(run_dir, *RUN, f"agent={algo}")
+    assert stopped.value.code == REQUEUE_EXIT_CODE
+    assert not (run_dir / "result.json").exists()
+    assert point_of(read_checkpoint(RunDir(run_dir).checkpoint)) == point
+    assert len(pd.read_csv(run_dir / "progress.csv")) == point[0]  # the epochs done
+
+    run_job(run_dir, *RUN, f"agent={algo}")
+    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(algo, tmp_path_factory))
+    assert not RunDir(run_dir).previous_checkpoint.exists()  # a finished run drops the set before
+
+
+def test_a_run_stopped_twice_resumes_as_if_never_stopped(tmp_path, tmp_path_factory, monkeypatch):
+    run_dir = tmp_path / "run"
+    for n in (2, 2):  # inside epoch 1, then 2 cycles after the resume: inside epoch 2
+        with monkeypatch.context() as patch:
+            signal_after_rollouts(patch, n, signal.SIGTERM)
+            with pytest.raises(SystemExit):
+                run_job(run_dir, *RUN)
+    assert point_of(read_checkpoint(RunDir(run_dir).checkpoint)) == (1, 1)
+    assert point_of(read_checkpoint(RunDir(run_dir).previous_checkpoint)) == (1, 0)  # epoch 1's end
+    run_job(run_dir, *RUN)
+    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted("her_ddpg", tmp_path_factory))
+
+
+def test_a_handler_installed_before_is_called_after_the_checkpoint(tmp_path, monkeypatch):
+    """submitit's: it requeues the job and exits; one that returns leaves the exit to us."""
+    run_dir = tmp_path / "run"
+    seen = []
+
+    def submitit_like(signum, frame):
+        seen.append((signum, point_of(read_checkpoint(RunDir(run_dir).checkpoint))))
+
+    previous = signal.signal(signal.SIGUSR2, submitit_like)
+    try:
+        signal_after_rollouts(monkeypatch, 2, signal.SIGUSR2)
+        with pytest.raises(SystemExit) as stopped:
+            run_job(run_dir, *RUN)
+        assert signal.getsignal(signal.SIGUSR2) is submitit_like  # ours is gone again
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+    assert seen == [(signal.SIGUSR2, (0, 2))]  # once, with the checkpoint already written
+    assert stopped.value.code == REQUEUE_EXIT_CODE
