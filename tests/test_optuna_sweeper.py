@@ -320,3 +320,21 @@ def test_a_trial_spans_variants_and_seeds(tmp_path):
         assert t.value == pytest.approx(statistics.mean(expected.values()))
         # The epoch-2 value the pruner saw: the members' mean (the toy curve ends at its value).
         assert t.intermediate_values[2] == pytest.approx(t.value)
+
+
+def test_enqueued_trials_run_first_and_once_per_study(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    args = (*COMMON, "epochs=1", "layers=range(1,4)", "hydra.sweeper.enqueue=[{x:0.25,layers:3},{x:0.75}]")
+    run_sweep(sweep_dir, "hydra.sweeper.n_trials=3", *args)
+    trials = load(sweep_dir).trials
+    assert trials[0].params == {"x": 0.25, "layers": 3}
+    assert trials[1].params["x"] == 0.75  # its layers drawn by the sampler
+    run_sweep(sweep_dir, "hydra.sweeper.n_trials=4", *args)  # resumed: nothing queued again
+    trials = load(sweep_dir).trials
+    assert len(trials) == 4 and [t.params["x"] for t in trials].count(0.25) == 1
+    assert all(t.state == TrialState.COMPLETE for t in trials)
+
+    bad = run_sweep(tmp_path / "bad", *COMMON, "epochs=1", "hydra.sweeper.enqueue=[{z:1}]", check=False)
+    assert bad.returncode != 0
+    assert "hydra.sweeper.enqueue[0]: z not in the search space (hydra.sweeper.params: x)" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -64,6 +64,10 @@ def _heartbeat_warnings_off() -> Iterator[None]:
         yield
 
 
+class SweeperSettingError(CompactHydraException, ValueError):
+    """A bad ``hydra.sweeper`` setting: Hydra prints it as its one-line message."""
+
+
 class SweepFailedError(CompactHydraException):
     """Too many trials failed (Hydra prints a compact exception as its message alone)."""
 
@@ -186,6 +190,7 @@ class OptunaSweeperImpl(Sweeper):
         sampler: SamplerConf,
         pruner: PrunerConf,
         params: Optional[DictConfig],
+        enqueue: Optional[Sequence[Any]] = None,
     ) -> None:
         if n_trials < 1 or n_jobs < 1:
             raise ValueError(f"hydra.sweeper: n_trials ({n_trials}) and n_jobs ({n_jobs}) must be >= 1")
@@ -205,6 +210,7 @@ class OptunaSweeperImpl(Sweeper):
         self.pruner_spec = _plain(pruner)
         self.pruner = build_pruner(self.pruner_spec)
         self.params = _plain(params or {})
+        self.enqueue = [_plain(entry) for entry in enqueue or []]
         self.hydra_context: Optional[HydraContext] = None
         self.config: Optional[DictConfig] = None
         self.launcher: Optional[Launcher] = None
@@ -234,6 +240,7 @@ class OptunaSweeperImpl(Sweeper):
             direction=self.direction,
             load_if_exists=True,
         )
+        self._enqueue(study, space)
         study.set_user_attr(PRUNER_ATTR, self.pruner_spec)
         study.set_user_attr(MEMBERS_ATTR, {"members": [" ".join(m) for m in self.members], "aggregate": self.aggregate})
         shown = sqlalchemy.engine.make_url(url).render_as_string(hide_password=True)
@@ -251,6 +258,17 @@ class OptunaSweeperImpl(Sweeper):
             # Also after too many failures: the table and plots show what went wrong.
             self._report(study, sweep_dir)
         return returns
+
+    def _enqueue(self, study: optuna.Study, space: SearchSpace) -> None:
+        """Queue the ``enqueue`` trials that the study does not hold yet (in any state)."""
+        for i, params in enumerate(self.enqueue):
+            unknown = sorted(set(params) - set(space.distributions))
+            if unknown:
+                raise SweeperSettingError(
+                    f"hydra.sweeper.enqueue[{i}]: {', '.join(unknown)} not in the search space "
+                    f"(hydra.sweeper.params: {', '.join(space.distributions) or 'none'})"
+                )
+            study.enqueue_trial(params, skip_if_exists=True)
 
     @staticmethod
     def _report(study: optuna.Study, sweep_dir: Path) -> None:

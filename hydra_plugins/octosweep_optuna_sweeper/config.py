@@ -61,6 +61,10 @@ class OptunaSweeperConf:
     pruner: PrunerConf = field(default_factory=PrunerConf)
     # Search space in Hydra's override grammar, e.g. {"agent.actor_lr": "tag(log, interval(1e-4, 1e-2))"}.
     params: Dict[str, Any] = field(default_factory=dict)
+    # Trials to run before sampling any: each a mapping of some of `params` to values (the
+    # sampler draws the others), e.g. the defaults, so that the search starts from what is
+    # known. Queued once per study (a resumed sweep does not queue them again).
+    enqueue: List[Dict[str, Any]] = field(default_factory=list)
 
 
 ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf, provider="octosweep")
