@@ -10,7 +10,9 @@ module, never the reverse; it stays torch-free because Hydra imports every plugi
 
 from __future__ import annotations
 
+import os
 import pickle
+import shlex
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
@@ -98,10 +100,18 @@ def callback_override(name: str, target: type) -> str:
     return f"++hydra.callbacks.{name}._target_={target.__module__}.{target.__qualname__}"
 
 
+# How to start the app, for a job whose process is not the app's own: a SLURM job runs its
+# task inside submitit's process, so its launcher passes the app's command on in this variable.
+APP_COMMAND_ENV = "OCTOSWEEP_APP_COMMAND"
+
+
 def app_command(app_module: str | None = None) -> list[str]:
-    """How to start this app again: ``-m app_module``, else however this process was started."""
+    """How to start this app again: ``-m app_module``, else ``$OCTOSWEEP_APP_COMMAND``, else
+    however this process was started."""
     if app_module:
         return ["-m", app_module]
+    if os.environ.get(APP_COMMAND_ENV):
+        return shlex.split(os.environ[APP_COMMAND_ENV])
     main_spec = getattr(sys.modules["__main__"], "__spec__", None)
     if main_spec is not None:  # started as ``python -m pkg``
         return ["-m", main_spec.name.removesuffix(".__main__")]

@@ -17,7 +17,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
@@ -85,13 +85,33 @@ class ChildJob:
         return ret
 
 
+def sweep_job(
+    hydra_context: HydraContext, config: DictConfig, overrides: list[str], idx: int
+) -> tuple[DictConfig, Path]:
+    """Job ``idx``'s composed config and its run directory, resolved as Hydra's sweep would
+    (``hydra.sweep.dir``/``hydra.sweep.subdir``); every launcher of octosweep's names it so."""
+    job_config = hydra_context.config_loader.load_sweep_config(config, overrides)
+    with open_dict(job_config):
+        job_config.hydra.job.id = idx
+        job_config.hydra.job.num = idx
+    # ${hydra:...} in the sweep dir resolves against the job's own Hydra config.
+    previous = HydraConfig.instance().cfg
+    HydraConfig.instance().set_config(job_config)
+    try:
+        run_dir = Path(job_config.hydra.sweep.dir, str(job_config.hydra.sweep.subdir)).resolve()
+    finally:
+        HydraConfig.instance().cfg = previous
+    return job_config, run_dir
+
+
 def _tail(path: Path) -> str:
     lines = path.read_text(errors="replace").splitlines()
     return "\n".join(lines[-ERROR_TAIL_LINES:])
 
 
-def _check_distinct_run_dirs(jobs: list[ChildJob]) -> None:
-    """Two jobs in one directory would run at once and overwrite each other's files."""
+def check_distinct_run_dirs(jobs: Sequence[Any]) -> None:
+    """Two jobs in one directory would run at once and overwrite each other's files (``jobs``:
+    anything with ``idx`` and ``run_dir``)."""
     seen: dict[Path, int] = {}
     for job in jobs:
         if job.run_dir in seen:
@@ -124,7 +144,7 @@ class MpiLauncher(Launcher):
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         jobs = [self._job(initial_job_idx + i, list(o)) for i, o in enumerate(job_overrides)]
-        _check_distinct_run_dirs(jobs)
+        check_distinct_run_dirs(jobs)
         cores = os.cpu_count() or 1
         widest = max((j.ranks for j in jobs), default=1) * min(self.max_parallel, len(jobs))
         log.info(
@@ -140,19 +160,10 @@ class MpiLauncher(Launcher):
 
     def _job(self, idx: int, overrides: list[str]) -> ChildJob:
         """The child of job ``idx``: its run directory resolved as Hydra's sweep would."""
+        assert self.config is not None and self.hydra_context is not None, "setup() first"
         if self.ranks is not None:
             overrides = [*overrides, f"{MPI_RANKS_KEY}={self.ranks}"]
-        config = self.hydra_context.config_loader.load_sweep_config(self.config, overrides)
-        with open_dict(config):
-            config.hydra.job.id = idx
-            config.hydra.job.num = idx
-        # ${hydra:...} in the sweep dir resolves against the job's own Hydra config.
-        previous = HydraConfig.instance().cfg
-        HydraConfig.instance().set_config(config)
-        try:
-            run_dir = Path(config.hydra.sweep.dir, str(config.hydra.sweep.subdir)).resolve()
-        finally:
-            HydraConfig.instance().cfg = previous
+        config, run_dir = sweep_job(self.hydra_context, self.config, overrides, idx)
         args = child_overrides(overrides, self.config.hydra.overrides.hydra, run_dir)
         command = [
             sys.executable,
