@@ -11,7 +11,9 @@ nothing here is overwritten. The budget is shrunk where a command trains:
   targets ``BENCH_ARGS=--smoke``;
 - placeholders are filled in: ``<run>`` with the first run directory that matches, and the
   example PostgreSQL URL with a real server started for the run (skipped, and said so,
-  where Debian's postgresql is not installed).
+  where Debian's postgresql is not installed);
+- ``hydra/launcher=slurm`` commands go to a one-node SLURM started for the run
+  (tests/slurm_cluster.py; skipped, and said so, where slurm-wlm and munge are not installed).
 
 A command that cannot run here (it needs other machines) is listed in ``NOT_RUN`` with the
 reason, which is printed; a new one must be added there, or the smoke fails. Ends with
@@ -190,11 +192,31 @@ def maybe_postgres() -> Iterator[str | None]:
         yield url
 
 
-def run(command: Command, cwd: Path, postgres: str | None) -> tuple[str, str]:
+@contextmanager
+def maybe_slurm() -> Iterator[bool]:
+    """A one-node SLURM for the documents' ``hydra/launcher=slurm`` commands (SLURM_CONF set
+    while it runs); False without the packages."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from slurm_cluster import missing_programs, slurm_cluster
+
+    if missing_programs():
+        yield False
+        return
+    with slurm_cluster():
+        yield True
+
+
+def needs_slurm(command: Command) -> bool:
+    return command.kind == "bash" and re.search(r"hydra/launcher=slurm(\s|$)", command.text) is not None
+
+
+def run(command: Command, cwd: Path, postgres: str | None, slurm: bool = False) -> tuple[str, str]:
     """(status, detail): status is passed, failed or skipped."""
     reason = not_run_reason(command)
     if reason:
         return "skipped", reason
+    if needs_slurm(command) and not slurm:
+        return "skipped", "needs SLURM: apt-get install slurm-wlm munge for a one-node cluster here"
     if command.kind == "python":
         argv = [str(cwd / ".venv" / "bin" / "python"), "-c", command.text]
         shown = "python block"
@@ -234,8 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     with ExitStack() as stack:
         cwd = stack.enter_context(scratch_copy())
         postgres = stack.enter_context(maybe_postgres())
+        slurm = stack.enter_context(maybe_slurm()) if any(map(needs_slurm, commands)) else False
         for command in commands:
-            status, detail = run(command, cwd, postgres)
+            status, detail = run(command, cwd, postgres, slurm)
             counts[status] += 1
             print(f"{status.upper()} {command.source}: {command.text.splitlines()[0]} ({detail})", flush=True)
     print(f"doc commands: {len(commands)} in {time.monotonic() - start:.0f} s")
