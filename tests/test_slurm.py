@@ -26,13 +26,24 @@ from test_mpi_app import assert_complete_on_two_ranks
 FAST = [*TINY, "epochs=1", "evaluate=false"]
 
 
+# A busy machine starts a job's Python slowly; a hung job still ends the test.
+TIMEOUT_S = 600
+
+
 @pytest.fixture(scope="session")
-def cluster() -> Iterator[Cluster]:
+def slurm() -> Iterator[Cluster]:
     missing = missing_programs()
     if missing:
         pytest.skip(f"SLURM not installed (no {', '.join(missing)}): apt-get install slurm-wlm munge")
     with slurm_cluster() as running:
         yield running
+
+
+@pytest.fixture
+def cluster(slurm: Cluster) -> Iterator[Cluster]:
+    """The session's cluster, with no job of this test left in it afterwards."""
+    yield slurm
+    subprocess.run(["scancel", "--full", "--quiet", "--user=root"], capture_output=True, timeout=60)
 
 
 def results(sweep: Path) -> dict[str, str]:
@@ -48,10 +59,10 @@ def assert_same_dirs_as_the_basic_launcher(sweep: Path, launcher: list[str]) -> 
     """Two seeds trained by Hydra's basic launcher, then four through ``launcher`` in the
     same sweep dir: the first two are found finished and skipped (their dirs have the same
     names), the other two complete, and no other directory appears."""
-    run_app("-m", *FAST, "seed=0,1", f"hydra.sweep.dir={sweep}")
+    run_app("-m", *FAST, "seed=0,1", f"hydra.sweep.dir={sweep}", timeout=TIMEOUT_S)
     before = results(sweep)
     assert len(before) == 2
-    run_app("-m", *launcher, *FAST, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}")
+    run_app("-m", *launcher, *FAST, "seed=0,1,2,3", f"hydra.sweep.dir={sweep}", timeout=TIMEOUT_S)
     after = results(sweep)
     assert len(after) == 4 and run_dirs(sweep) == sorted(after)
     assert {name: after[name] for name in before} == before  # skipped, not trained again
@@ -78,7 +89,7 @@ def test_four_jobs_through_sbatch_have_the_basic_launchers_run_dirs(cluster: Clu
 def test_a_two_rank_job_runs_its_ranks_in_its_allocation(cluster: Cluster, tmp_path: Path) -> None:
     sweep = tmp_path / "sweep"
     run_app("-m", "hydra/launcher=slurm", "mpi.ranks=2", *TINY, "epochs=2", "seed=3",
-            f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=job")  # fmt: skip
+            f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=job", timeout=TIMEOUT_S)  # fmt: skip
     assert_complete_on_two_ranks(sweep / "job")
     (script,) = submission_scripts(sweep)
     # Two tasks in the allocation; one process in it, the job's front, which starts the ranks.
@@ -113,7 +124,7 @@ def test_a_preempted_job_is_requeued_and_resumes_from_its_last_epoch(cluster: Cl
         cwd=ROOT, env=app_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
-        wait_for(lambda: epochs_done(run_dir) >= 1, "the job's first epoch")
+        wait_for(lambda: epochs_done(run_dir) >= 1, "the job's first epoch", TIMEOUT_S)
         ((job_id,),) = squeue("%i")
         # What SLURM sends (through submitit's --signal) before a preemption or the time
         # limit: submitit saves the job's submission and requeues it (scontrol requeue).
@@ -130,7 +141,7 @@ def test_a_preempted_job_is_requeued_and_resumes_from_its_last_epoch(cluster: Cl
             return app.poll() is not None or (requeued and "RUNNING" in states)
 
         wait_for(running_again, "the requeued job to start again")
-        output, _ = app.communicate(timeout=300)
+        output, _ = app.communicate(timeout=TIMEOUT_S)
     finally:
         if app.poll() is None:
             app.kill()
@@ -155,11 +166,11 @@ def test_a_preempted_job_is_requeued_and_resumes_from_its_last_epoch(cluster: Cl
 def test_a_bad_slurm_setting_is_one_line_and_submits_nothing(
     cluster: Cluster, tmp_path: Path, override: str, error: str
 ) -> None:
-    sweep = tmp_path / "sweep"
+    sweep, queued = tmp_path / "sweep", squeue("%i")
     proc = run_app("-m", "hydra/launcher=slurm", override, *FAST, f"hydra.sweep.dir={sweep}", check=False)
     assert proc.returncode != 0
     assert error in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert squeue("%i") == []
+    assert squeue("%i") == queued  # nothing submitted
     assert results(sweep) == {}
 
 
