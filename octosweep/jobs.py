@@ -98,10 +98,24 @@ def callback_override(name: str, target: type) -> str:
     return f"++hydra.callbacks.{name}._target_={target.__module__}.{target.__qualname__}"
 
 
+# The app's command line (after the interpreter) when this process is not the app itself but
+# drives it: a worker of a study (octosweep.worker) starts the app's jobs, not more workers.
+_driven_app: list[str] | None = None
+
+
+def drive_app(command: Sequence[str]) -> None:
+    """Declare that this process drives the app started as ``python <command>``."""
+    global _driven_app
+    _driven_app = list(command)
+
+
 def app_command(app_module: str | None = None) -> list[str]:
-    """How to start this app again: ``-m app_module``, else however this process was started."""
+    """How to start this app again: ``-m app_module``, else the app this process drives
+    (:func:`drive_app`), else however this process was started."""
     if app_module:
         return ["-m", app_module]
+    if _driven_app is not None:
+        return list(_driven_app)
     main_spec = getattr(sys.modules["__main__"], "__spec__", None)
     if main_spec is not None:  # started as ``python -m pkg``
         return ["-m", main_spec.name.removesuffix(".__main__")]

@@ -33,6 +33,7 @@ from octosweep.jobs import (
     build_pruner,
     member_attr,
 )
+from octosweep.storage import open_storage
 
 # Trial system attribute: the epoch at which the pruner cut the trial.
 PRUNED_AT_ATTR = "octosweep.pruned_at"
@@ -118,7 +119,7 @@ def open_trial(trial_cfg: Mapping[str, Any] | None) -> TrialReporter | None:
         return None
     if trial_cfg.get("study_name") is None or trial_cfg.get("number") is None:
         raise ValueError(f"{TRIAL_STORAGE_KEY} is set but {TRIAL_STUDY_KEY} or {TRIAL_NUMBER_KEY} is null")
-    storage = optuna.storages.RDBStorage(str(trial_cfg["storage"]))
+    storage = open_storage(str(trial_cfg["storage"]), TRIAL_STORAGE_KEY)
     name, number = str(trial_cfg["study_name"]), int(trial_cfg["number"])
     trial_id = storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(name), number)
     study = optuna.load_study(study_name=name, storage=storage)

@@ -1,7 +1,9 @@
 """The Optuna sweeper: ask trials, launch them in batches through Hydra's launcher, tell results.
 
-The study lives in storage (SQLite in the sweep dir by default, or any SQLAlchemy URL), so
-the same command run again resumes it and several sweeper processes can share it. Budget
+The study lives in storage (SQLite in the sweep dir by default, a database server, or a
+journal file on a shared file system: octosweep.storage), so the same command run again
+resumes it and several sweeper processes can share it: ``python -m octosweep.worker`` is such
+a process, one trial at a time (octosweep/worker.py). Budget
 rule: a trial runs only if fewer than ``n_trials`` counted trials have a lower number.
 Trial numbers are dense and unique per study (Optuna locks the study row to assign them),
 so processes racing for the last slot cannot overshoot. Not counted: trials failed for a
@@ -20,7 +22,6 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, List, Optional, Sequence
 
 import optuna
-import sqlalchemy
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.plugins import Plugins
 from hydra.core.utils import JobReturn, JobStatus
@@ -29,7 +30,8 @@ from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
-from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback, fail_stale_trials
+from optuna.storages import RetryHeartbeatStaleTrialCallback, fail_stale_trials
+from optuna.storages._heartbeat import BaseHeartbeat  # Optuna exports no public path to it
 from optuna.trial import FrozenTrial, TrialState
 
 from octosweep.aggregate import AGGREGATES, aggregate
@@ -42,6 +44,8 @@ from octosweep.jobs import (
     TRIAL_STUDY_KEY,
     build_pruner,
 )
+from octosweep.files import write_text
+from octosweep.storage import describe, normalized, open_storage
 
 from ._outputs import write_outputs
 from ._sampler import build_sampler
@@ -142,7 +146,7 @@ class Heartbeat:
     by a killed sweeper: fail_stale_trials fails it and RetryHeartbeatStaleTrialCallback re-queues it.
     """
 
-    def __init__(self, storage: RDBStorage, trial_ids: Sequence[int], interval: float) -> None:
+    def __init__(self, storage: BaseHeartbeat, trial_ids: Sequence[int], interval: float) -> None:
         self._storage, self._trial_ids, self._interval = storage, list(trial_ids), interval
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._beat, name="optuna-heartbeat", daemon=True)
@@ -221,11 +225,20 @@ class OptunaSweeperImpl(Sweeper):
         space = parse_search_space(parser, self.params, arguments)
         sweep_dir = Path(self.config.hydra.sweep.dir).absolute()
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(self.config, sweep_dir / "multirun.yaml")
 
-        # A relative sqlite path would resolve against each job's working directory.
-        url = self.storage_url or f"sqlite:///{sweep_dir / 'optuna.db'}"
-        storage = self._open_storage(url)
+        # A relative path would resolve against each job's working directory.
+        url = normalized(self.storage_url) if self.storage_url else f"sqlite:///{sweep_dir / 'optuna.db'}"
+        with _heartbeat_warnings_off():
+            storage = open_storage(
+                url,
+                "hydra.sweeper.storage",
+                heartbeat_interval=self.heartbeat_interval,
+                grace_period=self.grace_period,
+                stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=None),
+            )
+        assert isinstance(storage, BaseHeartbeat)  # both kinds of storage keep heartbeats
+        # Atomically: the workers of a study write it at once.
+        write_text(sweep_dir / "multirun.yaml", OmegaConf.to_yaml(self.config))
         study = optuna.create_study(
             storage=storage,
             study_name=self.study_name,
@@ -236,9 +249,8 @@ class OptunaSweeperImpl(Sweeper):
         )
         study.set_user_attr(PRUNER_ATTR, self.pruner_spec)
         study.set_user_attr(MEMBERS_ATTR, {"members": [" ".join(m) for m in self.members], "aggregate": self.aggregate})
-        shown = sqlalchemy.engine.make_url(url).render_as_string(hide_password=True)
         log.info(
-            f"Optuna sweeper: study {self.study_name!r} in {shown}, {self.n_trials} trials of "
+            f"Optuna sweeper: study {self.study_name!r} in {describe(url)}, {self.n_trials} trials of "
             f"{len(self.members)} member(s) ({self.aggregate} of {', '.join(map(' '.join, self.members))}), "
             f"{len(space.distributions)} params: {', '.join(space.distributions) or '(none)'}"
         )
@@ -262,29 +274,7 @@ class OptunaSweeperImpl(Sweeper):
         else:
             log.info(f"Optuna sweeper: best trial {best['number']}: value {best['value']:.6g}, params {best['params']}")
 
-    def _open_storage(self, url: str) -> RDBStorage:
-        """Connect, creating Optuna's tables if the database is new.
-
-        Sweepers started together on an empty database race to create the tables; the
-        loser's CREATE fails because the winner's exists, and its second try finds them.
-        """
-
-        def connect() -> RDBStorage:
-            with _heartbeat_warnings_off():
-                return RDBStorage(
-                    url,
-                    heartbeat_interval=self.heartbeat_interval,
-                    grace_period=self.grace_period,
-                    heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=None),
-                )
-
-        try:
-            return connect()
-        except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
-            time.sleep(1.0)
-            return connect()
-
-    def _ask_batch(self, study: optuna.Study, space: SearchSpace, storage: RDBStorage) -> List[optuna.Trial]:
+    def _ask_batch(self, study: optuna.Study, space: SearchSpace, storage: BaseHeartbeat) -> List[optuna.Trial]:
         """Up to n_jobs new trials within budget; waits while other processes hold the rest."""
         while True:
             with _heartbeat_warnings_off():
@@ -319,7 +309,7 @@ class OptunaSweeperImpl(Sweeper):
         return trials
 
     def _run_batch(
-        self, study: optuna.Study, space: SearchSpace, storage: RDBStorage, trials: List[optuna.Trial], url: str
+        self, study: optuna.Study, space: SearchSpace, storage: BaseHeartbeat, trials: List[optuna.Trial], url: str
     ) -> Sequence[JobReturn]:
         """Launch one job per trial and member, all at once, and tell Optuna how each trial ended."""
         assert self.launcher is not None
