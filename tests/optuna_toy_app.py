@@ -4,7 +4,8 @@ Its objective is a cheap deterministic function of its params, reported per "epo
 trial through octosweep.trial the way the training app does it (save the epoch, then let
 optuna.TrialPruned propagate). ``record_dir`` gets one empty file per run,
 ``<trial number>-<pid>``, so that tests can see which process ran which trial and when a
-trial has started.
+trial has started. ``optuna_toy_app.py --worker [overrides]`` runs it as a worker of a
+study (octosweep.worker), as ``python -m octosweep.worker`` runs the training app.
 """
 
 from __future__ import annotations
@@ -26,6 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 def sweep_command(sweep_dir: Path, *overrides: str) -> list[str]:
     """The command line of an Optuna sweep of this app into ``sweep_dir``."""
     return [sys.executable, __file__, "-m", "hydra/sweeper=optuna", f"hydra.sweep.dir={sweep_dir}", *overrides]
+
+
+def worker_command(sweep_dir: Path, *overrides: str) -> list[str]:
+    """The command line of a worker (octosweep.worker) of this app's study in ``sweep_dir``."""
+    return [sys.executable, __file__, "--worker", f"hydra.sweep.dir={sweep_dir}", *overrides]
 
 
 def sweep_env() -> dict[str, str]:
@@ -62,4 +68,9 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--worker"]:
+        from octosweep.worker import run_worker
+
+        run_worker(main.__wrapped__, Path(__file__).parent / "optuna_toy_conf", "config", [__file__], sys.argv[2:])
+    else:
+        main()
