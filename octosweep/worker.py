@@ -77,7 +77,7 @@ def main() -> None:
     from octosweep.__main__ import main as app_main  # registers the config schema
 
     conf = Path(__file__).resolve().parents[1] / "conf"
-    run_worker(app_main.__wrapped__, conf, "config", ["-m", "octosweep"], sys.argv[1:])  # type: ignore[attr-defined]
+    run_worker(app_main.__wrapped__, conf, "config", ["-m", "octosweep"], sys.argv[1:])
 
 
 if __name__ == "__main__":

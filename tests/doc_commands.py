@@ -6,7 +6,8 @@ script. They run in order (a report reads the sweep a command before it wrote), 
 copy of the checkout (its tracked files, with this checkout's .venv linked in), so that
 nothing here is overwritten. The budget is shrunk where a command trains:
 
-- ``python -m octosweep ...`` gets tiny-budget overrides appended (and 2 trials for a search);
+- ``python -m octosweep ...`` and ``python -m octosweep.worker ...`` get tiny-budget overrides
+  appended (and 2 trials for a search);
 - ``make sweep|repro|tune`` get them through the Makefile's ``ARGS``, and the benchmark
   targets ``BENCH_ARGS=--smoke``;
 - placeholders are filled in: ``<run>`` with the first run directory that matches, and the
@@ -130,7 +131,8 @@ def shrink(text: str) -> str:
             extra = [*TINY, *(TINY_SEARCH if target == "tune" else []), *TINY_GRID.get(target, [])]
             return f"{text} ARGS={shlex.quote(' '.join(extra))}"
         return text
-    if "-m" in words and "octosweep" in words and "--help" not in words:
+    # A worker (octosweep.worker) takes the app's overrides.
+    if "-m" in words and {"octosweep", "octosweep.worker"} & set(words) and "--help" not in words:
         search = any(w.startswith("+search=") or w == "hydra/sweeper=optuna" for w in words)
         grid = [o for w in words if w.startswith("+experiment=") for o in TINY_GRID.get(w.split("=", 1)[1], [])]
         return " ".join([text, *TINY, *(TINY_SEARCH if search else []), *grid])

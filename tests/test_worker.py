@@ -6,6 +6,7 @@ starts, so a test counts the job starts of every trial and sees which worker ran
 """
 
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -177,8 +178,8 @@ def test_a_journal_on_a_read_only_file_system_is_refused_and_kept(tmp_path):
     before = journal.read_bytes()
     record = tmp_path / "record"
     # The journal's directory bound read-only, in a mount namespace of the worker's own.
-    folder = str(journal.parent)
-    mount = f"mount --bind {folder} {folder} && mount -o remount,bind,ro {folder} && exec \"$@\""
+    folder = shlex.quote(str(journal.parent))
+    mount = f'mount --bind {folder} {folder} && mount -o remount,bind,ro {folder} && exec "$@"'
     command = worker_command(
         tmp_path / "sweep", *TOY, f"hydra.sweeper.storage=journal:{journal}", "hydra.sweeper.n_trials=4"
     )

@@ -35,6 +35,7 @@ from optuna.storages._heartbeat import BaseHeartbeat  # Optuna exports no public
 from optuna.trial import FrozenTrial, TrialState
 
 from octosweep.aggregate import AGGREGATES, aggregate
+from octosweep.files import write_text
 from octosweep.jobs import (
     MEMBERS_ATTR,
     PRUNER_ATTR,
@@ -44,7 +45,6 @@ from octosweep.jobs import (
     TRIAL_STUDY_KEY,
     build_pruner,
 )
-from octosweep.files import write_text
 from octosweep.storage import describe, normalized, open_storage
 
 from ._outputs import write_outputs

@@ -34,12 +34,15 @@ class PrunerConf:
 class OptunaSweeperConf:
     _target_: str = "hydra_plugins.octosweep_optuna_sweeper.optuna_sweeper.OptunaSweeper"
     study_name: str = "octosweep"
-    # Any SQLAlchemy URL; null = sqlite:///<absolute sweep dir>/optuna.db.
+    # Any SQLAlchemy URL (postgresql+psycopg2://user@host/db for a server), or journal:<path>
+    # for Optuna's JournalStorage on a shared file system (octosweep/storage.py);
+    # null = sqlite:///<absolute sweep dir>/optuna.db.
     storage: Optional[str] = None
     direction: str = "maximize"
     # Trials of the whole study (all sweeper processes together, resumed runs included).
     n_trials: int = 20
-    # Trials launched together in one batch through the configured launcher.
+    # Trials launched together in one batch through the configured launcher (a worker,
+    # python -m octosweep.worker, takes 1: several workers run trials without batches).
     n_jobs: int = 1
     # Each trial's params run as members, one job each: this many seeds (seed_base,
     # seed_base + 1, ...: apart from the seeds results are reported on) on each of the
