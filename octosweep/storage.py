@@ -36,6 +36,9 @@ JOURNAL_SCHEME = "journal:"
 # Trial system attribute: the time (seconds since the epoch) of a journal trial's last heartbeat.
 HEARTBEAT_ATTR = "octosweep.heartbeat"
 
+# Tries at opening a database whose tables another process is creating, a second apart.
+RDB_CREATE_TRIES = 10
+
 StaleTrialCallback = Callable[[optuna.Study, FrozenTrial], None]
 
 
@@ -96,15 +99,16 @@ def open_storage(
 def _open_rdb(url: str, setting: str, heartbeat: dict) -> RDBStorage:
     """Connect, creating Optuna's tables if the database is new.
 
-    Processes started together on an empty database race to create the tables; the loser's
-    CREATE fails because the winner's exists, and its second try finds them.
+    Processes started together on an empty database race to create the tables; a loser's
+    CREATE fails because the winner's exists (or is being made), and a later try finds them.
     """
     try:
-        try:
-            return RDBStorage(url, **heartbeat)
-        except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
-            time.sleep(1.0)
-            return RDBStorage(url, **heartbeat)
+        for _ in range(RDB_CREATE_TRIES - 1):
+            try:
+                return RDBStorage(url, **heartbeat)
+            except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
+                time.sleep(1.0)
+        return RDBStorage(url, **heartbeat)
     except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
         reason = str(getattr(error, "orig", None) or error).strip().splitlines()[0]
         raise StorageError(f"{setting}: cannot open the study storage {describe(url)}: {reason}") from None

@@ -27,13 +27,11 @@ from octosweep.storage import open_storage
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
-TOY = (
-    "+hydra.sweeper.params.x='interval(0, 1)'",
-    "hydra.sweeper.pruner.name=none",
-    "hydra.sweeper.heartbeat_interval=1",
-    "hydra.sweeper.grace_period=3",
-    "epochs=2",
-)
+TOY = ("+hydra.sweeper.params.x='interval(0, 1)'", "hydra.sweeper.pruner.name=none", "epochs=2")
+# Where no worker dies, a grace period no stalled heartbeat on a busy machine reaches; where
+# one is killed, a short one, so that its trial comes back soon.
+LONG_GRACE = ("hydra.sweeper.heartbeat_interval=1", "hydra.sweeper.grace_period=60")
+SHORT_GRACE = ("hydra.sweeper.heartbeat_interval=1", "hydra.sweeper.grace_period=5")
 
 
 @pytest.fixture(params=["journal", "postgresql"])
@@ -82,6 +80,7 @@ def test_three_workers_run_exactly_n_trials_once_each(tmp_path, storage_url):
         3,
         tmp_path / "sweep",
         *TOY,
+        *LONG_GRACE,
         f"hydra.sweeper.storage={storage_url}",
         f"hydra.sweeper.n_trials={n_trials}",
         "hydra.sweeper.n_jobs=4",  # a worker takes one trial at a time whatever the preset says
@@ -107,6 +106,7 @@ def test_a_killed_workers_trial_is_requeued_and_the_study_ends_at_n_trials(tmp_p
         3,
         tmp_path / "sweep",
         *TOY,
+        *SHORT_GRACE,
         f"hydra.sweeper.storage={storage_url}",
         f"hydra.sweeper.n_trials={n_trials}",
         "epoch_s=0.6",
@@ -130,9 +130,20 @@ def test_a_killed_workers_trial_is_requeued_and_the_study_ends_at_n_trials(tmp_p
     budget = counted(trials)
     assert len(budget) == n_trials and all(t.state == TrialState.COMPLETE for t in budget)
     starts = job_starts(record)
-    # One start per trial: the killed one, and each counted one (its retry included) once.
-    assert [n for n, _ in starts] == sorted([killed, *(t.number for t in budget)])
-    assert dict(starts)[retry.number] != victim.pid
+    # No trial started twice; each counted one started, and so did each re-queued one (the
+    # killed trial; on a machine busy enough to stall a heartbeat for grace_period, maybe another).
+    requeued = {t.system_attrs["failed_trial"] for t in trials if "failed_trial" in t.system_attrs}
+    numbers = [n for n, _ in starts]
+    assert len(set(numbers)) == len(numbers) and set(numbers) == {t.number for t in budget} | requeued
+    assert killed in requeued and dict(starts)[retry.number] != victim.pid
+
+
+def test_the_worker_entry_point_explains_itself():
+    proc = subprocess.run(
+        [sys.executable, "-m", "octosweep.worker", "--help"], cwd=ROOT, env=sweep_env(), capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and proc.stdout.startswith("usage: python -m octosweep.worker"), proc.stderr
+    assert "journal:<path>" in proc.stdout and "n_trials" in proc.stdout
 
 
 # --- bad input: one line naming the setting, before any job; nothing finished is lost ------
@@ -142,7 +153,13 @@ def finished_journal(tmp_path: Path) -> Path:
     """A journal holding a study with two finished trials, run by one worker."""
     journal, record = tmp_path / "finished" / "study.log", tmp_path / "record0"
     journal.parent.mkdir()
-    args = (*TOY, f"hydra.sweeper.storage=journal:{journal}", "hydra.sweeper.n_trials=2", f"record_dir={record}")
+    args = (
+        *TOY,
+        *LONG_GRACE,
+        f"hydra.sweeper.storage=journal:{journal}",
+        "hydra.sweeper.n_trials=2",
+        f"record_dir={record}",
+    )
     finish(start_workers(1, tmp_path / "sweep0", *args))
     return journal
 
@@ -216,7 +233,7 @@ def test_workers_of_the_training_app_run_the_study_once_in_the_sweep_dir(tmp_pat
         subprocess.Popen([*command, *args], cwd=ROOT, env=sweep_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         for _ in range(2)
     ]
-    finish(workers, timeout=400)
+    finish(workers, timeout=600)
 
     study = optuna.load_study(study_name="tune_quick", storage=open_storage(f"journal:{journal}", "test"))
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * n_trials

@@ -332,11 +332,23 @@ class OptunaSweeperImpl(Sweeper):
         labels = [",".join(member) for member in self.members]  # "task=office,seed=1000"
         for i, trial in enumerate(trials):
             outcomes = [trial_outcome(job) for job in results[i * k : (i + 1) * k]]
-            for label, (_, value, _) in zip(labels, outcomes):
-                if value is not None:
-                    trial.set_user_attr(label, value)
             state, value, reason = members_outcome(outcomes, labels, self.aggregate)
-            study.tell(trial, value, state=state)
+            try:
+                for label, (_, member_value, _) in zip(labels, outcomes):
+                    if member_value is not None:
+                        trial.set_user_attr(label, member_value)
+                study.tell(trial, value, state=state)
+            except (optuna.exceptions.UpdateFinishedTrialError, ValueError):
+                if not study._storage.get_trial(trial._trial_id).state.is_finished():
+                    raise
+                # Its heartbeat stalled for grace_period (a paused process, an overloaded
+                # machine or file system): another process failed it and re-queued its params.
+                log.warning(
+                    f"Optuna sweeper: trial {trial.number} was taken as stale by another process "
+                    f"(no heartbeat for {self.grace_period} s) and re-queued; its retry counts, "
+                    f"not this result ({reason})"
+                )
+                continue
             log.info(f"Optuna sweeper: trial {trial.number} {state.name}: {reason}; params {trial.params}")
         return results
 
