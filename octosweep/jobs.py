@@ -100,14 +100,20 @@ def callback_override(name: str, target: type) -> str:
     return f"++hydra.callbacks.{name}._target_={target.__module__}.{target.__qualname__}"
 
 
-# How to start the app, for a job whose process is not the app's own: a SLURM job runs its
-# task inside submitit's process, so its launcher passes the app's command on in this variable.
+# How to start the app, for a process that is not the app's own: a SLURM job runs its task
+# inside submitit's process (its launcher passes the app's command on in this variable), and a
+# worker of a study (octosweep.worker) starts the app's jobs, not more workers.
 APP_COMMAND_ENV = "OCTOSWEEP_APP_COMMAND"
 
 
+def drive_app(command: Sequence[str]) -> None:
+    """Declare that this process (and its children) start the app as ``python <command>``."""
+    os.environ[APP_COMMAND_ENV] = shlex.join(command)
+
+
 def app_command(app_module: str | None = None) -> list[str]:
-    """How to start this app again: ``-m app_module``, else ``$OCTOSWEEP_APP_COMMAND``, else
-    however this process was started."""
+    """How to start this app again: ``-m app_module``, else ``$OCTOSWEEP_APP_COMMAND``
+    (:func:`drive_app`), else however this process was started."""
     if app_module:
         return ["-m", app_module]
     if os.environ.get(APP_COMMAND_ENV):
