@@ -61,6 +61,11 @@ NOT_RUN = [
     (r"^make smoke$", "this command"),
     (r"^make test-slow$", "the slow learning checks: tens of minutes of training, no tiny budget"),
     (r"(^| )OCTOSWEEP_MPIEXEC_ARGS=|HYDRA_HOST_FILE=", "needs a host file of other machines reachable over ssh"),
+    (
+        r"^sbatch --array=",
+        "queues an array of full-size workers on a cluster; the worker command it wraps runs on the lines "
+        "around it, and tests/test_slurm.py submits real sbatch jobs to a one-node SLURM",
+    ),
 ]
 TIMEOUT_S = 900
 
@@ -137,7 +142,10 @@ def shrink(text: str) -> str:
     if "-m" in words and {"octosweep", "octosweep.worker"} & set(words) and "--help" not in words:
         search = any(w.startswith("+search=") or w == "hydra/sweeper=optuna" for w in words)
         grid = [o for w in words if w.startswith("+experiment=") for o in TINY_GRID.get(w.split("=", 1)[1], [])]
-        return " ".join([text, *TINY, *(TINY_SEARCH if search else []), *grid])
+        # Before a shell operator that follows the command (`app ... || handle-the-exit-code`).
+        operator = re.search(r"\s(\|\||&&|;)\s", text)
+        head, rest = (text[: operator.start()], text[operator.start() :]) if operator else (text, "")
+        return " ".join([head, *TINY, *(TINY_SEARCH if search else []), *grid]) + rest
     return text
 
 
