@@ -50,6 +50,31 @@ hydra:
       name: median
       n_startup_trials: 4
       n_warmup_steps: 5
+    # her_ddpg's defaults with smaller networks first (an update of 3 x 256 costs about 8
+    # of 3 x 64): her_ddpg solves WallFar in about 160 and Office in about 330 CPU seconds,
+    # more than this search's budget, so its own values would only score the budget.
+    enqueue:
+      - &defaults
+        agent: her_ddpg
+        agent.hidden_size: 64
+        agent.n_hidden: 3
+        agent.activation: relu
+        agent.actor_lr: 0.001
+        agent.critic_lr: 0.001
+        agent.polyak: 0.95
+        agent.gamma: 0.995   # 1 - 1/T on WallFar
+        agent.replay_k: 4
+        agent.noise_eps: 0.2
+        agent.random_eps: 0.3
+        agent.action_l2: 1.0
+        agent.target_update: cycle
+        agent.normalize_obs: true
+        agent.clip_target: true
+        protocol.rollouts_per_cycle: 2
+        protocol.n_batches: 40
+        protocol.batch_size: 256
+      - {<<: *defaults, agent.hidden_size: 128}
+      - {<<: *defaults, agent.hidden_size: 64, agent.n_hidden: 2}
     params:
       # her_ddpg's values in comments.
       agent: choice(her_ddpg, her_td3, her_sac)                 # her_ddpg
