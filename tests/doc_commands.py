@@ -252,8 +252,13 @@ def run(command: Command, cwd: Path, postgres: str | None, slurm: bool = False) 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="make smoke", description=__doc__.splitlines()[0])
     parser.add_argument("--list", action="store_true", help="print the commands and how each would run, run none")
+    parser.add_argument(
+        "--only", metavar="FILE", help="only the commands of this document (e.g. docs/cluster.md), in its order"
+    )
     args = parser.parse_args(argv)
-    commands = all_commands()
+    commands = [c for c in all_commands() if args.only is None or c.source.rpartition(":")[0] == args.only]
+    if not commands:
+        parser.error(f"no commands in {args.only}")
     if args.list:
         for c in commands:
             print(

@@ -170,7 +170,8 @@ def test_a_bad_slurm_setting_is_one_line_and_submits_nothing(
     proc = run_app("-m", "hydra/launcher=slurm", override, *FAST, f"hydra.sweep.dir={sweep}", check=False)
     assert proc.returncode != 0
     assert error in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-    assert squeue("%i") == queued  # nothing submitted
+    # Nothing submitted: no job id that was not queued before (an earlier test's job may have left since).
+    assert {job for (job,) in squeue("%i")} <= {job for (job,) in queued}
     assert results(sweep) == {}
 
 
