@@ -4,7 +4,7 @@ the generators' states as plain data, for a checkpoint taken inside an epoch."""
 from __future__ import annotations
 
 import random
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -26,7 +26,8 @@ def generator_states(rng: np.random.Generator) -> dict[str, Any]:
     numpy's global one (SB3's replay sampling), ``random``'s and torch's (TD3's target
     noise, SAC's actions), as ints, lists and tensors (what ``torch.load(weights_only=True)``
     reads back)."""
-    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    legacy = cast(tuple[str, np.ndarray, int, int, float], np.random.get_state(legacy=True))
+    name, keys, pos, has_gauss, gauss = legacy
     version, internal, gauss_next = random.getstate()
     return {
         "exploration": rng.bit_generator.state,  # a dict of ints (PCG64's are 128-bit)
