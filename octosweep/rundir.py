@@ -11,6 +11,13 @@ The set before stays (``previous.pt``, and each rank's file of that point), both
 in the middle of a save and for ``resume.on_bad_checkpoint=previous``. Every file records
 the point it was taken at and the number of ranks, and a resume checks that they match.
 
+A rank's replay buffer is not in its checkpoint file but in chunk files beside it
+(``checkpoints/replay/rank<k>.rows<since>-<until>.pt``, octosweep.replay): a save writes
+the chunk of the rows added since the set before (now and then a snapshot of them all)
+before the file that lists the chunks its buffer is made of, so that a checkpoint's size
+stays that of an epoch's rows as the buffer grows. A rank deletes its chunks that neither
+of its two newest committed sets lists.
+
 A checkpoint in a shared run directory is input that anybody with write access to it could
 have changed: it holds tensors and plain values only and is read with
 ``torch.load(weights_only=True)`` after its zip members' CRCs are checked, and whatever is
@@ -34,11 +41,12 @@ import torch
 
 from octosweep.distributed import Comm, LocalComm
 from octosweep.files import atomic_write, write_text
+from octosweep.replay import ReplayLog
 
 log = logging.getLogger(__name__)
 
 # Raised with every change to what a checkpoint holds; a file of another format is refused.
-CHECKPOINT_FORMAT = 2
+CHECKPOINT_FORMAT = 3
 
 
 @dataclass
@@ -63,6 +71,7 @@ class EpochRecord:
 PROGRESS_COLUMNS = [f.name for f in fields(EpochRecord)]
 
 Point = tuple[int, int]  # (epochs done, cycles done of the next): where a checkpoint was taken
+Chunks = list[tuple[int, int]]  # (since, until) of the replay chunks a rank's buffer is made of
 
 
 class CheckpointError(ValueError):
@@ -109,9 +118,10 @@ class RunDir:
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
-        # This rank's points of the newest committed sets (saved or resumed from): its files
-        # of these stay, older ones go.
-        self._committed: list[Point] = []
+        # This rank's points of the newest committed sets (saved or resumed from), with the
+        # replay chunks of each: its files of these stay, older ones go.
+        self._committed: list[tuple[Point, Chunks]] = []
+        self._replay = ReplayLog()  # this rank's buffer as saved
 
     @property
     def progress_csv(self) -> Path:
@@ -135,6 +145,11 @@ class RunDir:
         """The checkpoint of rank ``rank`` > 0 taken at ``point``."""
         return self.path / "checkpoints" / f"rank{rank}.epoch{point[0]}.cycle{point[1]}.pt"
 
+    def replay_chunk(self, rank: int, since: int, until: int) -> Path:
+        """The chunk of rank ``rank``'s replay buffer that brings it from row ``since`` of its
+        stream (0: from empty, a snapshot) to row ``until``."""
+        return self.path / "checkpoints" / "replay" / f"rank{rank}.rows{since}-{until}.pt"
+
     def result(self) -> dict[str, Any] | None:
         """The finished run's result, or None while it is not finished."""
         if not self.result_json.exists():
@@ -150,10 +165,16 @@ class RunDir:
         """
         comm = comm or LocalComm()
         point = point_of(state)
-        state = {**state, "format": CHECKPOINT_FORMAT, "rank": comm.rank, "ranks": comm.size}
+        tag = {"format": CHECKPOINT_FORMAT, "rank": comm.rank, "ranks": comm.size}
+        replay = state["replay"]
+        chunk = self._replay.next_chunk(replay)
+        if chunk is not None:  # before the file that lists it
+            _save(self.replay_chunk(comm.rank, chunk["since"], chunk["until"]), {**chunk, **tag})
+        chunks = self._replay.made_of(chunk)
+        state = {**state, **tag, "replay": {**replay, "chunks": chunks}}
         if comm.rank > 0:
             _save(self.rank_checkpoint(comm.rank, point), state)
-        comm.barrier()  # every other rank's file of this point is complete
+        comm.barrier()  # every other rank's files of this point are complete
         if comm.rank == 0:
             if self.checkpoint.exists():
                 os.replace(self.checkpoint, self.previous_checkpoint)
@@ -161,13 +182,20 @@ class RunDir:
             frame = pd.DataFrame([asdict(r) for r in records], columns=PROGRESS_COLUMNS)
             write_text(self.progress_csv, frame.to_csv(index=False))
         comm.barrier()
-        if comm.rank > 0:
-            self._prune(comm.rank, keep={point, *self._committed[-1:]})
-        self._committed = [*self._committed[-1:], point]
+        self._replay.saved(replay, chunk)
+        self._committed = [*self._committed[-1:], (point, chunks)]
+        self._prune(comm.rank)
 
-    def _prune(self, rank: int, keep: set[Point]) -> None:
-        for path in self.path.glob(f"checkpoints/rank{rank}.epoch*.cycle*.pt"):
-            if path not in {self.rank_checkpoint(rank, p) for p in keep}:
+    def _prune(self, rank: int) -> None:
+        """Delete this rank's files that its committed sets do not name."""
+        if rank > 0:
+            keep = {self.rank_checkpoint(rank, point) for point, _ in self._committed}
+            for path in self.path.glob(f"checkpoints/rank{rank}.epoch*.cycle*.pt"):
+                if path not in keep:
+                    path.unlink(missing_ok=True)
+        keep = {self.replay_chunk(rank, *c) for _, chunks in self._committed for c in chunks}
+        for path in self.path.glob(f"checkpoints/replay/rank{rank}.rows*.pt"):
+            if path not in keep:
                 path.unlink(missing_ok=True)
 
     def resume(self, load: Callable[[dict[str, Any]], None], comm: Comm | None = None, fall_back: bool = False) -> bool:
@@ -205,15 +233,32 @@ class RunDir:
             state = head_state if comm.rank == 0 else read_checkpoint(path)
             if (point_of(state), state["rank"], state["ranks"]) != (point, comm.rank, ranks):
                 raise CheckpointError(f"{path}: not rank {comm.rank}'s of the set that {head} commits")
+            chunks = _chunk_list(state, path)
+            state = self._with_chunks(state, path, comm.rank)
             try:
                 load(state)
+                self._replay.resumed(state["replay"])
             except (KeyError, ValueError, RuntimeError, TypeError) as error:
                 raise CheckpointError(f"{path}: does not fit this run ({error})") from None
         except CheckpointError as error:
             return error
-        self._committed = [point]
+        self._committed = [(point, chunks)]
         log.info("resumed rank %d from %s (epoch %d, cycle %d)", comm.rank, path, *point)
         return None
+
+    def _with_chunks(self, state: dict[str, Any], path: Path, rank: int) -> dict[str, Any]:
+        """``state`` (rank ``rank``'s, of file ``path``) with its replay chunks read from their
+        files in place of their names: what the trainer loads."""
+        chunks = []
+        for since, until in _chunk_list(state, path):
+            chunk_path = self.replay_chunk(rank, since, until)
+            if not chunk_path.exists():
+                raise CheckpointError(f"{chunk_path}: missing (a replay chunk that {path} lists)")
+            chunk = read_checkpoint(chunk_path)
+            if (chunk.get("rank"), chunk.get("since"), chunk.get("until")) != (rank, since, until):
+                raise CheckpointError(f"{chunk_path}: not the replay chunk that {path} lists")
+            chunks.append(chunk)
+        return {**state, "replay": {**state["replay"], "chunks": chunks}}
 
     @staticmethod
     def _any_failed(error: CheckpointError | None, comm: Comm) -> bool:
@@ -247,18 +292,35 @@ class RunDir:
         """Rank 0's newest state (a finished or killed run's policy), or None without one."""
         if not self.checkpoint.exists():
             return None
-        return read_checkpoint(self.checkpoint)
+        return self._with_chunks(read_checkpoint(self.checkpoint), self.checkpoint, 0)
 
     def drop_previous(self) -> None:
         """Delete the set before the newest (a finished run is never resumed): rank 0 only,
         after every rank's last save."""
         self.previous_checkpoint.unlink(missing_ok=True)
-        if self.checkpoint.exists():
-            point = point_of(read_checkpoint(self.checkpoint, verify=False))
-            for path in self.path.glob("checkpoints/rank*.epoch*.cycle*.pt"):
-                if not path.name.endswith(f".epoch{point[0]}.cycle{point[1]}.pt"):
-                    path.unlink(missing_ok=True)
+        if not self.checkpoint.exists():
+            return
+        head = read_checkpoint(self.checkpoint, verify=False)
+        point = point_of(head)
+        keep = {self.replay_chunk(0, *c) for c in _chunk_list(head, self.checkpoint)}
+        for path in self.path.glob("checkpoints/rank*.epoch*.cycle*.pt"):
+            if path.name.endswith(f".epoch{point[0]}.cycle{point[1]}.pt"):
+                state = read_checkpoint(path, verify=False)
+                keep |= {self.replay_chunk(int(state["rank"]), *c) for c in _chunk_list(state, path)}
+            else:
+                path.unlink(missing_ok=True)
+        for path in self.path.glob("checkpoints/replay/rank*.rows*.pt"):
+            if path not in keep:
+                path.unlink(missing_ok=True)
 
 
 def _save(path: Path, state: dict[str, Any]) -> None:
     atomic_write(path, lambda f: torch.save(state, f))
+
+
+def _chunk_list(state: dict[str, Any], path: Path) -> Chunks:
+    """The (since, until) of the replay chunks that checkpoint ``state`` (of ``path``) lists."""
+    try:
+        return [(int(since), int(until)) for since, until in state["replay"]["chunks"]]
+    except (KeyError, TypeError, ValueError):
+        raise CheckpointError(f"{path}: its list of replay chunks is not one") from None
