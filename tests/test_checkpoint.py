@@ -5,6 +5,10 @@ one-line error naming it, or, when asked for, the run goes back to the set befor
 
 from __future__ import annotations
 
+import io
+import struct
+import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +21,7 @@ from test_resume import signal_after_rollouts
 
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
-from octosweep.rundir import CheckpointError, RunDir
+from octosweep.rundir import CHECKPOINT_FORMAT, CheckpointError, RunDir, read_checkpoint
 from octosweep.trainer import Trainer
 
 
@@ -100,8 +104,13 @@ def truncate(path: Path) -> None:
 
 
 def flip_a_byte(path: Path) -> None:
+    """One byte of the file's largest tensor flipped (not of the zip's padding, which no CRC covers)."""
+    with zipfile.ZipFile(path) as archive:
+        largest = max(archive.infolist(), key=lambda info: info.compress_size)
     data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF  # inside the replay tensors' bytes
+    header = largest.header_offset  # local header: 30 bytes, then the name and the extra field
+    name_length, extra_length = struct.unpack("<HH", data[header + 26 : header + 30])
+    data[header + 30 + name_length + extra_length + largest.compress_size // 2] ^= 0xFF
     path.write_bytes(bytes(data))
 
 
@@ -115,20 +124,35 @@ class Payload:
         return (Path.touch, (self.marker,))
 
 
+def newest_chunk(run_dir: RunDir) -> Path:
+    """The file of the replay rows that rank 0's newest checkpoint added."""
+    return run_dir.replay_chunk(0, *read_checkpoint(run_dir.checkpoint)["replay"]["chunks"][-1])
+
+
 @pytest.mark.parametrize(
-    ("damage", "says"), [(truncate, "truncated or not a checkpoint"), (flip_a_byte, "corrupted"), (None, "refused")]
+    ("target", "damage", "says"),
+    [
+        (RunDir.checkpoint.fget, truncate, "truncated or not a checkpoint"),
+        (RunDir.checkpoint.fget, flip_a_byte, "corrupted"),
+        (RunDir.checkpoint.fget, None, "refused"),
+        (newest_chunk, flip_a_byte, "corrupted"),
+        (newest_chunk, None, "refused"),
+        (newest_chunk, Path.unlink, "missing (a replay chunk that {head} lists)"),
+    ],
 )
-def test_a_bad_checkpoint_is_a_one_line_error_naming_it(tmp_path, monkeypatch, damage, says):
+def test_a_bad_checkpoint_is_a_one_line_error_naming_it(tmp_path, monkeypatch, target, damage, says):
     run_dir = killed_after(tmp_path / "run", 2, monkeypatch)
+    path = target(run_dir)
     marker = tmp_path / "code-ran"
     if damage is None:  # tampered: a pickle that runs code where the state was
-        th.save({"format": 2, "epoch": Payload(marker)}, run_dir.checkpoint)
+        th.save({"format": CHECKPOINT_FORMAT, "epoch": Payload(marker)}, path)
     else:
-        damage(run_dir.checkpoint)
+        damage(path)
     with pytest.raises(CheckpointError) as error:
         run_job(run_dir.path, *RUN, "epochs=3")
     message = str(error.value)
-    assert message.startswith(f"{run_dir.checkpoint}: ") and says in message and "\n" not in message
+    assert message.startswith(f"{path}: ") and "\n" not in message
+    assert says.format(head=run_dir.checkpoint) in message
     assert not marker.exists()
 
 
@@ -152,3 +176,61 @@ def test_the_app_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith(f"octosweep: error: {run_dir.checkpoint}: truncated")
     assert "Traceback" not in proc.stderr
+
+
+def test_a_buffer_saved_in_chunks_is_read_back_whole(tmp_path):
+    """A buffer that wraps (9 rows, 4 more per epoch; odd, so the newest rows cut old
+    episodes in two, whose lengths SB3 zeroes in rows of older chunks): after every save a
+    fresh trainer resumed from the run dir holds the very same buffer."""
+    cfg = compose(*TINY, "agent.buffer_size=18")
+    trainer = Trainer(cfg, LocalComm(), seed=0)
+    run_dir = RunDir(tmp_path)
+    lists = []
+    for _ in range(7):
+        trainer.run_epoch()
+        run_dir.save(trainer.records, trainer.state_dict())
+        resumed = Trainer(cfg, LocalComm(), seed=0)
+        assert RunDir(tmp_path).resume(resumed.load_state_dict)
+        assert_same(trainer.replay_buffer.state_dict(), resumed.replay_buffer.state_dict(), "replay")
+        np.testing.assert_array_equal(trainer.replay_buffer._current_ep_start, resumed.replay_buffer._current_ep_start)
+        resumed.close()
+        lists.append(run_dir.load_checkpoint()["replay"]["chunks"])
+    # A snapshot, the rows of each save since (wrapping at 12), a snapshot again once the
+    # chunks would hold over 2 buffers (at 20), then the rows since that.
+    assert [[(c["since"], c["until"]) for c in chunks] for chunks in lists[3:]] == [
+        [(0, 4), (4, 8), (8, 12), (12, 16)],
+        [(0, 20)],
+        [(0, 20), (20, 24)],
+        [(0, 20), (20, 24), (24, 28)],
+    ]
+    assert [len(s["columns"]["actions"]) for s in lists[2][2]["segments"]] == [1, 3]  # rows 8-12 wrap
+    assert len(lists[2][2]["patch"]["rows"]) > 0  # bookkeeping of an older chunk's row changed
+    assert sorted(p.name for p in (tmp_path / "checkpoints" / "replay").iterdir()) == [
+        f"rank0.rows{a}-{b}.pt"
+        for a, b in [(0, 20), (20, 24), (24, 28)]  # the two newest sets'
+    ]
+    trainer.close()
+
+
+def test_a_checkpoint_writes_about_the_same_bytes_every_epoch(tmp_path):
+    """Each save writes the rows of its epoch (and the small rest of the state), not the
+    whole buffer again: the bytes written per save stay flat as the buffer fills."""
+    cfg = compose(*TINY, "protocol.rollouts_per_cycle=32", "protocol.n_cycles=4")
+    trainer = Trainer(cfg, LocalComm(), seed=0)
+    run_dir = RunDir(tmp_path)
+    written, whole = [], []
+    for _ in range(6):
+        start = time.time_ns()  # an epoch before the save: the file system's coarser clock is past it by then
+        trainer.run_epoch()
+        run_dir.save(trainer.records, trainer.state_dict())
+        written.append(sum(p.stat().st_size for p in tmp_path.rglob("*.pt") if p.stat().st_mtime_ns >= start))
+        whole.append(size_of(trainer.replay_buffer.state_dict()))
+    trainer.close()
+    assert whole[-1] > 5 * whole[0]  # the whole buffer grew with every epoch
+    assert max(written[1:]) < 1.1 * min(written[1:]), written
+
+
+def size_of(state: dict[str, Any]) -> int:
+    buffer = io.BytesIO()
+    th.save(state, buffer)
+    return len(buffer.getvalue())

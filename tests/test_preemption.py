@@ -94,8 +94,13 @@ def test_sigusr2_to_the_front_of_two_ranks_checkpoints_every_rank_and_resumes_ex
     reference = tmp_path / "uninterrupted"
     run_app(*RUN, "mpi.ranks=2", f"hydra.run.dir={reference}")
     pd.testing.assert_frame_equal(progress(run_dir), progress(reference))
-    # Only the newest set is left once the run is finished.
+    # Only the newest set is left once the run is finished, its replay chunks included.
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == [
         "last.pt",
         RunDir(run_dir).rank_checkpoint(1, (EPOCHS, 0)).name,
+        "replay",
     ]
+    listed = read_checkpoint(RunDir(run_dir).checkpoint)["replay"]["chunks"]
+    assert sorted(p.name for p in (run_dir / "checkpoints" / "replay").iterdir()) == sorted(
+        RunDir(run_dir).replay_chunk(rank, *chunk).name for rank in (0, 1) for chunk in listed
+    )

@@ -28,16 +28,16 @@ def progress(run_dir: Path) -> pd.DataFrame:
     return pd.read_csv(run_dir / "progress.csv").drop(columns=["wall_s", "cpu_s"])
 
 
-_uninterrupted: dict[str, pd.DataFrame] = {}
+_uninterrupted: dict[tuple[str, ...], pd.DataFrame] = {}
 
 
-def uninterrupted(algo: str, tmp_path_factory: pytest.TempPathFactory) -> pd.DataFrame:
-    """The progress of the run never stopped (one run per agent and test session)."""
-    if algo not in _uninterrupted:
-        run_dir = tmp_path_factory.mktemp(f"uninterrupted-{algo}")
-        run_job(run_dir, *RUN, f"agent={algo}")
-        _uninterrupted[algo] = progress(run_dir)
-    return _uninterrupted[algo]
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory, *overrides: str) -> pd.DataFrame:
+    """The progress of the run never stopped (one run per overrides and test session)."""
+    if overrides not in _uninterrupted:
+        run_dir = tmp_path_factory.mktemp("uninterrupted")
+        run_job(run_dir, *RUN, *overrides)
+        _uninterrupted[overrides] = progress(run_dir)
+    return _uninterrupted[overrides]
 
 
 def signal_after_rollouts(monkeypatch: pytest.MonkeyPatch, n: int, signum: int = signal.SIGUSR1) -> None:
@@ -81,7 +81,7 @@ def test_a_run_stopped_by_a_signal_resumes_as_if_never_stopped(
     assert len(pd.read_csv(run_dir / "progress.csv")) == point[0]  # the epochs done
 
     run_job(run_dir, *RUN, f"agent={algo}")
-    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(algo, tmp_path_factory))
+    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(tmp_path_factory, f"agent={algo}"))
     assert not RunDir(run_dir).previous_checkpoint.exists()  # a finished run drops the set before
 
 
@@ -95,7 +95,38 @@ def test_a_run_stopped_twice_resumes_as_if_never_stopped(tmp_path, tmp_path_fact
     assert point_of(read_checkpoint(RunDir(run_dir).checkpoint)) == (1, 1)
     assert point_of(read_checkpoint(RunDir(run_dir).previous_checkpoint)) == (1, 0)  # epoch 1's end
     run_job(run_dir, *RUN)
-    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted("her_ddpg", tmp_path_factory))
+    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(tmp_path_factory))
+
+
+# 9 buffer rows (2 envs): each epoch adds 6, so the buffer wraps in the second, and an odd
+# size leaves old episodes cut in two by the newest rows, whose lengths SB3 then zeroes.
+WRAPPING = ["agent.buffer_size=18", "epochs=5"]
+
+
+@pytest.mark.parametrize(
+    ("rollouts", "point", "chunks"),
+    [
+        (8, (2, 2), [(0, 6), (6, 12), (12, 16)]),  # a snapshot, then the rows of each save since
+        (12, (4, 0), [(0, 24)]),  # the chunks would have held over 2 buffers: a snapshot again
+    ],
+)
+def test_a_run_stopped_after_its_buffer_wrapped_resumes_as_if_never_stopped(
+    tmp_path, tmp_path_factory, monkeypatch, rollouts, point, chunks
+):
+    run_dir = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        signal_after_rollouts(patch, rollouts)
+        with pytest.raises(SystemExit):
+            run_job(run_dir, *RUN, *WRAPPING)
+    head = read_checkpoint(RunDir(run_dir).checkpoint)
+    assert point_of(head) == point and head["replay"]["full"]
+    assert head["replay"]["chunks"] == chunks
+    if len(chunks) > 1:  # the episode bookkeeping of older chunks' rows changed, and was saved
+        last = read_checkpoint(RunDir(run_dir).replay_chunk(0, *chunks[-1]))
+        assert len(last["patch"]["rows"]) > 0 and last["segments"][0]["start"] == chunks[-1][0] % 9
+
+    run_job(run_dir, *RUN, *WRAPPING)
+    pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(tmp_path_factory, *WRAPPING))
 
 
 def test_a_handler_installed_before_is_called_after_the_checkpoint(tmp_path, monkeypatch):
