@@ -297,8 +297,10 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything this rank needs to continue from here (after ``epoch`` epochs and
         ``cycle`` cycles of the next) as the uninterrupted run would: tensors and plain
-        values only, for ``torch.load(weights_only=True)``. The replay tensors share the
-        buffer's memory: save the state before training on."""
+        values only, for ``torch.load(weights_only=True)``. The replay buffer is in it whole,
+        as one snapshot chunk (octosweep.replay) whose tensors share the buffer's memory:
+        save the state before training on. ``RunDir.save`` writes only the rows of it that
+        the checkpoint before lacks."""
         return {
             "epoch": self.epoch,
             "cycle": self.cycle,
