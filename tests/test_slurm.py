@@ -102,11 +102,12 @@ def squeue(*fields: str) -> list[list[str]]:
     return [line.split("|") for line in out.stdout.splitlines() if line.strip()]
 
 
-def wait_for(condition: Callable[[], bool], what: str, timeout: float = 300) -> None:
+def wait_for(condition: Callable[[], bool], what: str | Callable[[], str], timeout: float = 300) -> None:
+    """Poll ``condition``; ``what`` (or what it returns, at the time-out) names what was awaited."""
     deadline = time.monotonic() + timeout
     while not condition():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
+            raise AssertionError(f"timed out waiting for {what() if callable(what) else what}")
         time.sleep(0.2)
 
 
@@ -131,16 +132,20 @@ def test_a_preempted_job_is_requeued_and_resumes_from_its_last_epoch(cluster: Cl
         subprocess.run(["scancel", "--signal=USR2", job_id], check=True)
         requeued = False
 
+        seen: list[dict[str, str]] = []
+
         def running_again() -> bool:
             nonlocal requeued
             states = {state: reason for _, state, reason in squeue("%i", "%T", "%r")}
+            seen.append(states)
             if "PENDING" in states:
                 requeued = True
                 # SLURM holds a requeued job back for minutes (its BeginTime); start it now.
                 subprocess.run(["scontrol", "update", f"JobId={job_id}", "StartTime=now"], capture_output=True)
+                subprocess.run(["scontrol", "release", job_id], capture_output=True)  # if it was held
             return app.poll() is not None or (requeued and "RUNNING" in states)
 
-        wait_for(running_again, "the requeued job to start again")
+        wait_for(running_again, lambda: f"the requeued job to start again (squeue last saw {seen[-3:]})", TIMEOUT_S)
         output, _ = app.communicate(timeout=TIMEOUT_S)
     finally:
         if app.poll() is None:
