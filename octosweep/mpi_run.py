@@ -180,4 +180,7 @@ class RankGuard(Callback):
         error = job_return._return_value  # the property would re-raise it
         traceback.print_exception(error)
         print(f"rank {comm.Get_rank()} failed: {type(error).__name__}: {error}", file=sys.stderr, flush=True)
-        comm.Abort(1)
+        # A rank that checkpointed on a preemption signal ends with the requeue code, whoever
+        # (Hydra, in some versions) turned its exit into a failed job.
+        requeue = isinstance(error, SystemExit) and error.code == REQUEUE_EXIT_CODE
+        comm.Abort(REQUEUE_EXIT_CODE if requeue else 1)
