@@ -184,7 +184,8 @@ class Trainer:
 
     def rollout(self, env: SB3VectorEnv, reset_seed: int, train: bool) -> RolloutResult:
         """T steps of every env from a reset (:func:`run_rollout`); in training, with
-        exploration, stored in the replay buffer.
+        exploration, stored in the replay buffer; in a test, until every env's first episode
+        ended.
 
         The cycle's end cuts the episodes still open: that last transition is stored as a
         time-limit end, so HER sees only whole episodes. Under ``fixed_horizon`` every episode
@@ -192,7 +193,8 @@ class Trainer:
         relabels with future goals from all of them.
         """
         if not train:
-            return run_rollout(self.agent, env, self.T, reset_seed)
+            # Only the first episodes count, and the next test rollout reseeds: stop there.
+            return run_rollout(self.agent, env, self.T, reset_seed, first_episodes_only=True)
         return run_rollout(self.agent, env, self.T, reset_seed, explore=self.explore, recorder=ReplayRecorder(self))
 
     def _store(self, obs, new_obs, actions, rewards, dones, infos, last: bool) -> None:
