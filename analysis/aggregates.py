@@ -29,9 +29,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.stats import trim_mean
 
 from analysis.figures import Figure, plt
+from octosweep.aggregate import interquartile_mean
 
 Metric = Callable[[np.ndarray], np.ndarray]
 
@@ -42,9 +42,9 @@ def median_of(x: np.ndarray) -> np.ndarray:
 
 
 def iqm_of(x: np.ndarray) -> np.ndarray:
-    """Interquartile mean over the last axis: scipy's trim_mean cutting 25 % at each end
-    (int(0.25 n) values per side, as the paper's reference code does)."""
-    return trim_mean(x, 0.25, axis=-1)
+    """Interquartile mean over the last axis: int(0.25 n) values cut at each end, as the
+    paper's reference code does with scipy's trim_mean (:func:`interquartile_mean`)."""
+    return interquartile_mean(x, axis=-1)
 
 
 def mean_of(x: np.ndarray) -> np.ndarray:

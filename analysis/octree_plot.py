@@ -186,5 +186,7 @@ def plot_octree_episode(occupancy: Occupancy, episode: pd.DataFrame, max_step_si
         ax.set_aspect("equal")
     if title:
         fig.suptitle(title, fontsize="medium")
-    fig.tight_layout()
+    # Fixed margins: tight_layout measured every tick label for this one figure size, an
+    # eighth of a second per plot (about a sixth of a quick sweep's report).
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.11, top=0.86 if title else 0.92, wspace=0.28)
     return fig

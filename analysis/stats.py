@@ -14,9 +14,8 @@ from typing import Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.stats import trim_mean
 
-from octosweep.aggregate import iqm
+from octosweep.aggregate import interquartile_mean, iqm
 
 # docs/environments.md, Thesis results: what the thesis reports, as (upper bound on success, text). The room
 # tasks all had zero success; RandomDirection stayed below 20 % for all four variants.
@@ -47,7 +46,7 @@ def stratified_bootstrap_iqm(
     point = iqm(np.concatenate(arrays))
     # All resamples at once: row b of `samples` is bootstrap replicate b.
     samples = np.concatenate([a[rng.integers(0, a.size, size=(n_boot, a.size))] for a in arrays], axis=1)
-    boots = trim_mean(samples, 0.25, axis=1)
+    boots = interquartile_mean(samples, axis=1)
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(boots, [alpha, 1.0 - alpha])
     return point, float(low), float(high)

@@ -8,11 +8,22 @@ from typing import Callable, Sequence
 import numpy as np
 
 
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: the mean of the middle 50 % (scipy's trim_mean, 25 % cut each side)."""
-    from scipy.stats import trim_mean  # scipy.stats takes half a second to import
+def interquartile_mean(x: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray:
+    """The mean of the middle 50 % along ``axis``: int(0.25 n) values cut at each end, the
+    IQM of Agarwal et al. 2021. The same steps as ``scipy.stats.trim_mean(x, 0.25, axis)``
+    (so the same values), without importing scipy.stats, which takes half a second."""
+    a = np.asarray(x, dtype=float)
+    n = a.shape[axis]
+    cut = int(0.25 * n)
+    middle = np.partition(a, (cut, n - cut - 1), axis=axis)
+    keep = [slice(None)] * a.ndim
+    keep[axis] = slice(cut, n - cut)  # a view, as scipy takes: a copy would sum in another order
+    return np.mean(middle[tuple(keep)], axis=axis)
 
-    return float(trim_mean(np.asarray(values, dtype=float), 0.25))
+
+def iqm(values: Sequence[float]) -> float:
+    """Interquartile mean of ``values``: the mean of the middle 50 % (:func:`interquartile_mean`)."""
+    return float(interquartile_mean(values))
 
 
 AGGREGATES: dict[str, Callable[[Sequence[float]], float]] = {

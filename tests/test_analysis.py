@@ -240,6 +240,21 @@ def test_success_curves_median_and_iqr_of_smoothed_seeds(sweep: Path) -> None:
     assert band_paths[:, 1].max() == pytest.approx(first["q75"].max())
 
 
+def test_interquartile_mean_is_scipys_trim_mean() -> None:
+    # Our numpy IQM replaces scipy.stats.trim_mean(x, 0.25) (half a second to import): the
+    # same values, to the bit, for every size (odd sizes cut int(0.25 n) at each end) and axis.
+    from scipy.stats import trim_mean
+
+    from octosweep.aggregate import interquartile_mean
+
+    rng = np.random.default_rng(0)
+    for n in range(1, 23):
+        x = rng.random((3, n))
+        assert np.array_equal(interquartile_mean(x), trim_mean(x, 0.25, axis=-1))
+        assert np.array_equal(interquartile_mean(x.T, axis=0), trim_mean(x.T, 0.25, axis=0))
+    assert interquartile_mean([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 100.0]) == pytest.approx(3.0)  # 1 cut each end
+
+
 def test_iqm_and_stratified_bootstrap() -> None:
     assert iqm(np.array([0.0, 0.1, 0.2, 0.3, 10.0])) == pytest.approx(0.2)  # mean of the middle three
     # Resampling within strata keeps each stratum's share: pooled IQM is always 0.5 here,
