@@ -11,11 +11,10 @@ import time
 
 import pandas as pd
 import pytest
-import torch
 from conftest import ROOT, app_env, run_app
 
 from octosweep.evaluate import EPISODE_COLUMNS
-from octosweep.rundir import PROGRESS_COLUMNS
+from octosweep.rundir import PROGRESS_COLUMNS, read_checkpoint
 
 
 def test_run_directory_holds_everything(tmp_path, tiny):
@@ -42,7 +41,7 @@ def test_run_directory_holds_everything(tmp_path, tiny):
     ).stdout.strip()
     assert result["commit"] in (head, f"{head}-dirty")
 
-    state = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    state = read_checkpoint(run / "checkpoints" / "last.pt")  # the app's own safe reader
     assert state["epoch"] == 2 and len(state["records"]) == 2
     episodes = pd.read_parquet(run / "episodes.parquet")
     assert list(episodes.columns) == list(EPISODE_COLUMNS)
