@@ -13,7 +13,7 @@ thread): other work on the machine stretches the wall-clock times far more than 
 times, though a busy sibling core slows the CPU too.
 Writes reports/bench/train.json.
 
-    python -m benchmarks.train [--repeats 3] [--sizes 3x256:256 2x64:256 2x64:128]
+    python -m benchmarks.train [--repeats 3] [--sizes 3x256:256 3x128:256 2x64:256]
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def main() -> None:
     parser.add_argument(
         "--sizes",
         nargs="+",
-        default=["3x256:256", "2x64:256", "2x64:128"],
+        default=["3x256:256", "3x128:256", "2x64:256"],  # her_ddpg, her_fast, a small one
         help="DEPTHxWIDTH:BATCH of actor and critic, and the batch size",
     )
     parser.add_argument("--smoke", action="store_true", help="one repeat of one cycle: checks that it runs")
