@@ -327,7 +327,7 @@ _NON_CONFIG = (
 
 # What usually distinguishes the lines of a comparison (docs/environments.md, Metrics: reward x observation,
 # goal frame or agent), in label order.
-VARIANT_KEYS = ("agent", "reward_type", "observation_type", "goal_frame")
+VARIANT_KEYS = ("agent", "reward_type", "observation_type", "goal_frame", "protocol.episode_end")
 # Config keys that differ between runs without making them different experiments.
 _NOT_A_VARIANT = re.compile(r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.)|(\.|^)seed$")
 
