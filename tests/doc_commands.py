@@ -53,7 +53,10 @@ TINY = [
 ]
 # A search: two trials; a preset's seed grid: one seed.
 TINY_SEARCH = ["hydra.sweeper.n_trials=2"]
-TINY_GRID = {name: ["hydra.sweeper.params.seed=0"] for name in ("thesis_repro", "repro", "time_to_solve")}
+TINY_GRID = {
+    name: ["hydra.sweeper.params.seed=0"]
+    for name in ("thesis_repro", "repro", "time_to_solve", "random_direction_counting")
+}
 PG_EXAMPLE_URL = "postgresql+psycopg2://user@host/db"
 # Commands shown but not run here: (pattern, reason).
 NOT_RUN = [
