@@ -16,6 +16,9 @@ from gymnasium.vector.utils import batch_space
 from envs.navigation import NavigationTask
 from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SUCCESS, TERMINATED
 
+_NONE = np.zeros(0, dtype=np.int64)  # no env index
+_NONE.flags.writeable = False
+
 
 class OctreeVectorEnv(VectorEnv):
     """Batched ``OctreeEnv``: ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``."""
@@ -54,6 +57,8 @@ class OctreeVectorEnv(VectorEnv):
         self._values, self._flags = self.task.new_results(n)
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
+        self._everyone = np.ones(n, dtype=bool)  # every agent active: a SAME_STEP step's mask
+        self._everyone.flags.writeable = False
         self._rngs: list[np.random.Generator | None] = [None] * n
 
     @property
@@ -118,9 +123,12 @@ class OctreeVectorEnv(VectorEnv):
 
     def step(self, actions: Any):
         n = self.num_envs
-        # NEXT_STEP: agents whose episode ended last step reset now instead of moving.
-        pending = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
-        active = ~pending
+        # NEXT_STEP: agents whose episode ended last step reset now instead of moving. Under
+        # SAME_STEP every agent moves; the work that only waiting agents need is skipped
+        # then (this runs on every step of every rollout).
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        pending = self._autoreset.copy() if next_step else None
+        active = ~pending if pending is not None else self._everyone
         values, flags = self._values, self._flags
         obs = self.task.step(self._state, actions, active, values, flags)
         # Copies where returned as they are: the result buffers are rewritten by the next step.
@@ -133,7 +141,7 @@ class OctreeVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
         done = terminated | truncated
         shown = active
-        ended = np.flatnonzero(done) if self.autoreset_mode == AutoresetMode.SAME_STEP else np.zeros(0, dtype=np.int64)
+        ended = np.flatnonzero(done) if not next_step and done.any() else _NONE
         if len(ended):
             final_obs = np.full(n, None, dtype=object)
             for i in ended:  # copies: the rows are overwritten by the reset's observation below
@@ -145,16 +153,20 @@ class OctreeVectorEnv(VectorEnv):
                 infos["final_info"][f"_{key}"] = done.copy()
             self._reset_envs(ended)
             shown = ~done  # the reset's (empty) info replaces the step info of ended envs
-        for key, value in info.items():
-            if shown.any():  # SyncVectorEnv has no key at all when no env reported it
+        if shown is self._everyone:  # every env reports: its values as they are
+            for key, value in info.items():
+                infos[key], infos[f"_{key}"] = value.copy(), np.ones(n, dtype=bool)
+        elif shown.any():  # SyncVectorEnv has no key at all when no env reported it
+            for key, value in info.items():
                 infos[key] = np.where(shown, value, np.zeros_like(value))
                 infos[f"_{key}"] = shown.copy()
-        waited = np.flatnonzero(pending)
-        self._reset_envs(waited)
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+        waited = np.flatnonzero(pending) if pending is not None and pending.any() else _NONE
+        if len(waited):
+            self._reset_envs(waited)
+        if next_step:
             self._autoreset = done
         # The observation of a restarted agent is its new episode's first one.
-        restarted = np.concatenate([ended, waited])
+        restarted = np.concatenate([ended, waited]) if len(ended) or len(waited) else _NONE
         if len(restarted):
             self.task.observe(self._state, restarted, obs)
         return self._as_dict(obs), rewards, terminated, truncated, infos
