@@ -9,12 +9,14 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from octosweep.config import register_schema
+from octosweep.config import CONF_DIR, register_schema
 
 register_schema()
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+# An absolute path: Hydra resolves a relative one against the calling module, which differs
+# between `python -m octosweep` (the file) and an import of this module (its package).
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def main(cfg: DictConfig) -> float | None:
     from octosweep.app import train_app
 
@@ -29,5 +31,19 @@ def main(cfg: DictConfig) -> float | None:
         sys.exit(2)
 
 
+def cli() -> None:
+    """The ``octosweep`` command: :func:`main`, with Hydra's own check of its mode flags
+    (one of ``--run``, ``-m``, ``--cfg``, ``--info``), which fails before any config is
+    composed, as one line too."""
+    try:
+        main()
+    except ValueError as error:
+        if not str(error).startswith("Only one of --run"):
+            raise
+        hint = "for one job's config: drop -m and give each swept key one value"
+        print(f"octosweep: error: {error} ({hint})", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    main()
+    cli()

@@ -75,9 +75,9 @@ def run_worker(
 def main() -> None:
     """``python -m octosweep.worker``: a worker of the training app (``python -m octosweep``)."""
     from octosweep.__main__ import main as app_main  # registers the config schema
+    from octosweep.config import CONF_DIR
 
-    conf = Path(__file__).resolve().parents[1] / "conf"
-    run_worker(app_main.__wrapped__, conf, "config", ["-m", "octosweep"], sys.argv[1:])
+    run_worker(app_main.__wrapped__, CONF_DIR, "config", ["-m", "octosweep"], sys.argv[1:])
 
 
 if __name__ == "__main__":

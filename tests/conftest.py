@@ -62,6 +62,26 @@ def tiny() -> list[str]:
     return list(TINY)
 
 
+def run_command(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """``python -m octosweep ARGS`` in this process, Hydra's parsing of the command line
+    included; returns its exit code and what it wrote to stderr. For commands that stop at
+    an error: the one line is checked without a process start."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    from octosweep.__main__ import cli
+
+    argv, sys.argv = sys.argv, ["octosweep", *args]
+    code = 0
+    try:
+        cli()
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else 1
+    finally:
+        sys.argv = argv
+        GlobalHydra.instance().clear()
+    return code, capsys.readouterr().err
+
+
 def run_job(run_dir: Path, *overrides: str) -> float | None:
     """``python -m octosweep OVERRIDES`` in this process, as Hydra would run the job in
     ``run_dir``: a real composed config and HydraConfig, without a process start (seconds

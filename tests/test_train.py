@@ -11,7 +11,7 @@ import time
 
 import pandas as pd
 import pytest
-from conftest import ROOT, app_env, run_app
+from conftest import ROOT, app_env, run_app, run_command
 
 from octosweep.evaluate import EPISODE_COLUMNS
 from octosweep.rundir import PROGRESS_COLUMNS, read_checkpoint
@@ -126,11 +126,19 @@ def test_other_agents_train(tmp_path, tiny, agent):
         ("agent.polyak=1.5", "agent.polyak must be in [0, 1)"),
     ],
 )
-def test_bad_values_get_one_line_errors(tmp_path, override, message):
-    proc = run_app("task=random_direction", override, f"hydra.run.dir={tmp_path}", check=False)
-    assert proc.returncode != 0
-    assert message in proc.stderr
-    assert "Traceback" not in proc.stderr
+def test_bad_values_get_one_line_errors(tmp_path, capsys, override, message):
+    code, stderr = run_command(capsys, "task=random_direction", override, f"hydra.run.dir={tmp_path}")
+    assert code != 0
+    assert message in stderr
+    assert "Traceback" not in stderr
+
+
+def test_two_modes_get_one_line_error(tmp_path, capsys):
+    # Hydra refuses -m with --cfg before composing anything, with a ValueError of its own.
+    code, stderr = run_command(capsys, "-m", "--cfg", "job", "seed=0,1", f"hydra.sweep.dir={tmp_path}")
+    assert code == 2
+    assert stderr.startswith("octosweep: error: Only one of --run, --multirun, --cfg") and "drop -m" in stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
 
 
 def test_evaluate_command_on_a_finished_run(tmp_path, tiny):
