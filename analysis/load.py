@@ -328,8 +328,11 @@ _NON_CONFIG = (
 # What usually distinguishes the lines of a comparison (docs/environments.md, Metrics: reward x observation,
 # goal frame or agent), in label order.
 VARIANT_KEYS = ("agent", "reward_type", "observation_type", "goal_frame", "protocol.episode_end")
-# Config keys that differ between runs without making them different experiments.
-_NOT_A_VARIANT = re.compile(r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.)|(\.|^)seed$")
+# Config keys that differ between runs without making them different experiments (the
+# keys conf/config.yaml keeps out of run directory names, too).
+_NOT_A_VARIANT = re.compile(
+    r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.|resume\.|progress_bar$|logger$|torch_threads$|name$)|(\.|^)seed$"
+)
 
 
 def differing_keys(runs: pd.DataFrame, keys: Sequence[str]) -> list[str]:
@@ -338,12 +341,20 @@ def differing_keys(runs: pd.DataFrame, keys: Sequence[str]) -> list[str]:
 
 
 def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[str]:
-    """The keys that define a variant: the VARIANT_KEYS that differ between runs; if none
-    differ, the other differing config keys (a sweep over hyperparameters), seeds excluded."""
+    """The keys that define a variant: the VARIANT_KEYS that differ between runs, and the
+    config keys that still differ between runs of one task that agree on those (a preset
+    beside the same preset with overrides: two configurations, not one); if no VARIANT_KEY
+    differs, the differing config keys (a sweep over hyperparameters). Seeds excluded."""
+    others = [k for k in config_keys if not _NOT_A_VARIANT.search(k)]
     keys = differing_keys(runs, VARIANT_KEYS)
-    if keys:
-        return keys
-    return differing_keys(runs, [k for k in config_keys if not _NOT_A_VARIANT.search(k)])
+    if not keys:
+        return differing_keys(runs, others)
+    others = [k for k in others if k not in keys]
+    within = [*keys, "task"] if "task" in runs.columns else keys
+    split: dict[str, None] = {}
+    for _, group in runs.groupby(within, sort=False, dropna=False):
+        split.update(dict.fromkeys(differing_keys(group, others)))
+    return [*keys, *(k for k in others if k in split)]
 
 
 def assign_variants(

@@ -52,6 +52,8 @@ def write_run(
     goal_frame: str = "absolute",
     n_batches: int = 40,
     solved: dict | None = None,
+    agent: str = "her_ddpg",
+    actor_lr: float = 1e-3,
 ) -> Path:
     """A run directory as octosweep.train writes it (status None: no result.json yet;
     ``solved``: result.json's record of when it solved, absent by default)."""
@@ -65,7 +67,7 @@ def write_run(
         "observation_type": observation,
         "goal_frame": goal_frame,
         "task": {"name": task, "id": task_id, "max_episode_steps": 2, "kwargs": {}},
-        "agent": {"name": "her_ddpg", "actor_lr": 1e-3},
+        "agent": {"name": agent, "actor_lr": actor_lr},
         "trial": {"number": None},
         "protocol": {"n_cycles": 10, "rollouts_per_cycle": 2, "n_batches": n_batches},
     }
@@ -195,6 +197,22 @@ def test_load_lists_and_skips_bad_runs(sweep: Path) -> None:
     assert len(runset.episodes) == 3 * len(EPISODES)
     variants = assign_variants(runset.runs, config_keys=runset.config_keys)
     assert sorted(variants["variant"].unique()) == sorted(f"{r} / {o}" for r, o in VARIANTS)
+
+
+def test_a_preset_with_overrides_is_a_variant_of_its_own(tmp_path: Path) -> None:
+    root = tmp_path / "sweep"
+    for task in ("WallFar", "Office"):
+        for seed in range(2):
+            same = dict(task=task, task_id=f"octree/{task}-v0", seed=seed)
+            write_run(root / task / f"ddpg{seed}", [0.0], **same)
+            write_run(root / task / f"fast{seed}", [0.5], **same, agent="her_fast")
+            write_run(root / task / f"fast_lr{seed}", [1.0], **same, agent="her_fast", actor_lr=2e-3)
+    runset = load_runs([root])
+    variant = assign_variants(runset.runs, config_keys=runset.config_keys).set_index("run")["variant"]
+    # The task (and its id) differs between runs of one agent, yet is no variant key: only actor_lr splits.
+    assert variant["Office/fast_lr0"] == variant["WallFar/fast_lr1"] == "her_fast / 0.002"
+    assert variant["Office/fast0"] == variant["Office/fast1"] == "her_fast / 0.001"
+    assert variant["WallFar/ddpg0"] == "her_ddpg / 0.001"
 
 
 def test_load_globs_and_several_roots(sweep: Path, tmp_path: Path) -> None:
