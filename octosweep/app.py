@@ -11,6 +11,7 @@ boundary and end as requeued; the same command then resumes it where it stopped.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import importlib.util
@@ -67,6 +68,12 @@ def train_app(cfg: DictConfig) -> float | None:
     validate(cfg)
     source_commit()  # cached now: the code that runs is the code at start
     run_dir = RunDir(HydraConfig.get().runtime.output_dir)
+    # The job's own process holds the directory; the MPI ranks it starts are inside its claim.
+    with run_dir.hold() if mpi_run.world().Get_size() == 1 else contextlib.nullcontext():
+        return _train_or_skip(cfg, run_dir)
+
+
+def _train_or_skip(cfg: DictConfig, run_dir: RunDir) -> float | None:
     if run_dir.result() is not None:
         log.info("%s is finished; skipping it", run_dir.path)
         reporter = open_trial(cfg.trial)

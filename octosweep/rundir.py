@@ -18,6 +18,11 @@ before the file that lists the chunks its buffer is made of, so that a checkpoin
 stays that of an epoch's rows as the buffer grows. A rank deletes its chunks that neither
 of its two newest committed sets lists.
 
+One process at a time: :meth:`RunDir.hold` takes an OS lock on ``.lock`` in it for as long
+as a run trains there, so that the same run started twice (a sweep started again while it
+still runs, a job its launcher restarted) stops with a one-line :class:`RunDirInUse` instead
+of two processes writing the same files.
+
 A checkpoint in a shared run directory is input that anybody with write access to it could
 have changed: it holds tensors and plain values only and is read with
 ``torch.load(weights_only=True)`` after its zip members' CRCs are checked, and whatever is
@@ -26,14 +31,17 @@ wrong with it ends in a one-line :class:`CheckpointError` naming the file.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import os
 import pickle
+import socket
 import zipfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import pandas as pd
@@ -113,6 +121,10 @@ def point_of(state: dict[str, Any]) -> Point:
     return int(state["epoch"]), int(state["cycle"])
 
 
+class RunDirInUse(ValueError):
+    """Another process holds the run directory: the same run is going on there already."""
+
+
 class RunDir:
     """The run directory of one training run (written by rank 0 only)."""
 
@@ -149,6 +161,33 @@ class RunDir:
         """The chunk of rank ``rank``'s replay buffer that brings it from row ``since`` of its
         stream (0: from empty, a snapshot) to row ``until``."""
         return self.path / "checkpoints" / "replay" / f"rank{rank}.rows{since}-{until}.pt"
+
+    @contextlib.contextmanager
+    def hold(self) -> Iterator[None]:
+        """This process's claim on the directory while it is entered; raises
+        :class:`RunDirInUse` naming the holder when another process has it.
+
+        An ``flock`` on ``.lock``: the OS drops it when its process ends, however it ends
+        (SIGKILL and a machine's crash included), so no stale lock is ever left behind."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / ".lock", "a+") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "another process"
+                raise RunDirInUse(
+                    f"{self.path} is in use by {holder}: this run is going on already; wait for it, or stop it first"
+                ) from None
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+            handle.flush()
+            try:
+                yield
+            finally:
+                handle.truncate(0)
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def result(self) -> dict[str, Any] | None:
         """The finished run's result, or None while it is not finished."""

@@ -72,12 +72,12 @@ def test_finished_run_is_skipped(tmp_path, tiny):
     assert ((run / "result.json").read_bytes(), (run / "result.json").stat().st_mtime_ns) == before
 
 
-def test_sigkill_then_resume_from_last_epoch(tmp_path):
+def test_sigkill_then_resume_from_last_epoch(tmp_path, capsys):
     run = tmp_path / "run"
     # Slow enough epochs that the kill lands mid-run.
     args = [
         "task=random_direction",
-        "epochs=4",
+        "epochs=6",
         "protocol.n_cycles=20",
         "protocol.n_batches=10",
         "agent.hidden_size=64",
@@ -94,17 +94,20 @@ def test_sigkill_then_resume_from_last_epoch(tmp_path):
     deadline = time.monotonic() + 240
     while not (run / "progress.csv").exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
+    # The same run started again while it goes on: refused in one line naming the holder.
+    code, stderr = run_command(capsys, *args)
+    assert code == 2 and f"is in use by pid {proc.pid} " in stderr and "Traceback" not in stderr
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     done = len(pd.read_csv(run / "progress.csv"))
-    assert 1 <= done < 4, "the kill should land between the first and the last epoch"
+    assert 1 <= done < 6, "the kill should land between the first and the last epoch"
     assert not (run / "result.json").exists()
     first = pd.read_csv(run / "progress.csv")
 
-    resumed = run_app(*args)
+    resumed = run_app(*args)  # the killed process's lock went with it
     assert f"after epoch {done}" in resumed.stdout + resumed.stderr
     progress = pd.read_csv(run / "progress.csv")
-    assert progress.epoch.tolist() == [1, 2, 3, 4]
+    assert progress.epoch.tolist() == [1, 2, 3, 4, 5, 6]
     pd.testing.assert_frame_equal(progress.iloc[:done], first)  # kept, not redone
     assert json.loads((run / "result.json").read_text())["status"] == "complete"
 
