@@ -166,9 +166,8 @@ class OctreeVectorEnv(VectorEnv):
         if next_step:
             self._autoreset = done
         # The observation of a restarted agent is its new episode's first one.
-        restarted = np.concatenate([ended, waited]) if len(ended) or len(waited) else _NONE
-        if len(restarted):
-            self.task.observe(self._state, restarted, obs)
+        if len(ended) or len(waited):
+            self.task.observe(self._state, np.concatenate([ended, waited]), obs)
         return self._as_dict(obs), rewards, terminated, truncated, infos
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:

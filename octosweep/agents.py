@@ -167,53 +167,40 @@ class HERMixin:
 
 
 # What _sequential calls for a layer: its function and the tensors it holds (by reference,
-# so in-place updates of the parameters, Polyak's and load_state_dict's, are seen).
+# so in-place updates of the parameters, Polyak's and load_state_dict's, are seen). Without
+# gradients (inference=True): detached views of the same parameters, and the activations in
+# place on the layer outputs, which nothing else holds.
 _FUNCTIONS: dict[type[th.nn.Module], Any] = {th.nn.ReLU: th.relu, th.nn.Tanh: th.tanh}
-_PLANS: weakref.WeakKeyDictionary[th.nn.Sequential, list] = weakref.WeakKeyDictionary()
-
-
-def _layer_call(layer: th.nn.Module) -> tuple[Any, tuple]:
-    if type(layer) is th.nn.Linear:
-        return F.linear, (layer.weight, layer.bias)
-    if type(layer) in _FUNCTIONS:
-        return _FUNCTIONS[type(layer)], ()
-    return layer.forward, ()
-
-
-def _sequential(layers: th.nn.Sequential, x: th.Tensor) -> th.Tensor:
-    """``layers(x)`` for SB3's MLPs, calling each layer's function itself: at small sizes
-    ``Module.__call__``'s bookkeeping and parameter look-ups cost as much as the layer. The
-    same kernels run on the same tensors (no hooks are registered on these networks)."""
-    plan = _PLANS.get(layers)
-    if plan is None:
-        plan = _PLANS[layers] = [_layer_call(layer) for layer in layers]
-    for function, args in plan:
-        x = function(x, *args)
-    return x
-
-
-# _inference's plans: detached views of the parameters (their memory, so every in-place update
-# is seen), and the activations in place on the layer outputs, which nothing else holds.
 _IN_PLACE: dict[type[th.nn.Module], Any] = {th.nn.ReLU: th.relu_, th.nn.Tanh: th.tanh_}
-_INFERENCE_PLANS: weakref.WeakKeyDictionary[th.nn.Sequential, list] = weakref.WeakKeyDictionary()
+_PLANS: dict[bool, weakref.WeakKeyDictionary[th.nn.Sequential, list]] = {
+    False: weakref.WeakKeyDictionary(),
+    True: weakref.WeakKeyDictionary(),
+}
 
 
-def _inference_call(layer: th.nn.Module) -> tuple[Any, tuple]:
+def _layer_call(layer: th.nn.Module, inference: bool) -> tuple[Any, tuple]:
     if type(layer) is th.nn.Linear:
-        return F.linear, (layer.weight.detach(), layer.bias.detach())
-    if type(layer) in _IN_PLACE:
-        return _IN_PLACE[type(layer)], ()
+        params = (layer.weight, layer.bias)
+        return F.linear, tuple(p.detach() for p in params) if inference else params
+    functions = _IN_PLACE if inference else _FUNCTIONS
+    if type(layer) in functions:
+        return functions[type(layer)], ()
     return layer.forward, ()  # ELU, LeakyReLU: no parameters, so no autograd graph either
 
 
-def _inference(layers: th.nn.Sequential, x: th.Tensor) -> th.Tensor:
-    """``layers(x)`` where no gradient is wanted (a policy call on every rollout step): the
-    kernels of :func:`_sequential` on tensors that do not require gradients, so autograd
-    records nothing without an ``inference_mode`` block around it, and no activation
-    allocates. The same values, bit for bit."""
-    plan = _INFERENCE_PLANS.get(layers)
+def _sequential(layers: th.nn.Sequential, x: th.Tensor, inference: bool = False) -> th.Tensor:
+    """``layers(x)`` for SB3's MLPs, calling each layer's function itself: at small sizes
+    ``Module.__call__``'s bookkeeping and parameter look-ups cost as much as the layer. The
+    same kernels run on the same tensors (no hooks are registered on these networks).
+
+    ``inference``: where no gradient is wanted (a policy call on every rollout step, the
+    targets): on tensors that do not require gradients, so autograd records nothing without
+    an ``inference_mode`` block around it, and no activation allocates. The same values, bit
+    for bit."""
+    plans = _PLANS[inference]
+    plan = plans.get(layers)
     if plan is None:
-        plan = _INFERENCE_PLANS[layers] = [_inference_call(layer) for layer in layers]
+        plan = plans[layers] = [_layer_call(layer, inference) for layer in layers]
     for function, args in plan:
         x = function(x, *args)
     return x
@@ -236,21 +223,21 @@ class _DeterministicActorStep(HERMixin):
         """The policy's actions in [-1, 1] for a batch of raw observations (always the
         deterministic policy: exploration noise is the trainer's)."""
         features = self.normalizer.normalize_flat(obs, self.actor.features_extractor.keys)
-        return _inference(self.actor.mu, th.from_numpy(features)).numpy()
+        return _sequential(self.actor.mu, th.from_numpy(features), inference=True).numpy()
 
     def _features(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         return self.actor.features_extractor.forward(obs)
 
     @staticmethod
-    def _q_values(critic: Any, features: th.Tensor, actions: th.Tensor, forward: Any = _sequential) -> list[th.Tensor]:
+    def _q_values(critic: Any, features: th.Tensor, actions: th.Tensor, inference: bool = False) -> list[th.Tensor]:
         inputs = th.cat([features, actions], dim=1)
-        return [forward(q_net, inputs) for q_net in critic.q_networks]
+        return [_sequential(q_net, inputs, inference) for q_net in critic.q_networks]
 
     def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
         self._n_updates += 1
         obs, next_obs = self._features(batch.observations), self._features(batch.next_observations)
         with th.no_grad():
-            next_actions = _inference(self.actor_target.mu, next_obs)
+            next_actions = _sequential(self.actor_target.mu, next_obs, inference=True)
             # Target policy smoothing (TD3). SB3's DDPG is TD3 with the noise clipped to [-0, 0]:
             # adding it changes no action, so DDPG skips drawing it (and nothing else draws from
             # torch's generator in DDPG, whose epoch seed is set anyway).
@@ -259,7 +246,7 @@ class _DeterministicActorStep(HERMixin):
                 next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(
                     -1, 1
                 )
-            next_qs = self._q_values(self.critic_target, next_obs, next_actions, forward=_inference)
+            next_qs = self._q_values(self.critic_target, next_obs, next_actions, inference=True)
             # The min over twin critics (over one critic: that critic's value, exactly).
             next_q = next_qs[0] if len(next_qs) == 1 else th.cat(next_qs, dim=1).min(dim=1, keepdim=True).values
             target = self._clip_target(batch.rewards + (1 - batch.dones) * self.gamma * next_q)
