@@ -87,9 +87,11 @@ class OctreeVectorEnv(VectorEnv):
 
     def _reset_envs(self, indices: np.ndarray) -> None:
         for i in indices:
-            if self._rngs[i] is None:  # like Env.reset(seed=None) on a fresh env
-                self._rngs[i], _ = seeding.np_random(None)
-            self.task.reset_agent(self._state, i, self._rngs[i])
+            rng = self._rngs[i]
+            if rng is None:  # like Env.reset(seed=None) on a fresh env
+                rng, _ = seeding.np_random(None)
+                self._rngs[i] = rng
+            self.task.reset_agent(self._state, i, rng)
         self._elapsed[indices] = 0
         self._autoreset[indices] = False
 

@@ -8,7 +8,10 @@ subclasses:
 - the critic target clipped to ``[-1 / (1 - gamma), 0]`` (returns of -1/0 rewards);
 - target networks updated by Polyak averaging once per cycle (:meth:`end_cycle`), not
   after every gradient step (``agent.target_update=step`` gives SB3's every step);
-- gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``).
+- gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``);
+- optionally (``agent.n_step`` > 1) n-step critic targets, whose rewards the replay buffer
+  relabels step by step with the HER goal (octosweep.replay) and whose next Q is discounted
+  by gamma ** (steps).
 
 Exploration (``random_eps`` uniformly random actions, Gaussian ``noise_eps``) lives in the
 trainer, which owns the rollouts; the observation normaliser is passed to the replay buffer.
@@ -206,6 +209,12 @@ def _sequential(layers: th.nn.Sequential, x: th.Tensor, inference: bool = False)
     return x
 
 
+def _discounts(batch: DictReplayBufferSamples, gamma: float) -> th.Tensor | float:
+    """What the target's next Q is discounted by: gamma, or per transition gamma ** k for the k
+    steps an n-step return spans (SB3's ``discounts``, which the one-step buffer leaves None)."""
+    return gamma if batch.discounts is None else batch.discounts
+
+
 class _DeterministicActorStep(HERMixin):
     """DDPG and TD3: one critic (or twin critics) step, then a (possibly delayed) actor step.
 
@@ -249,7 +258,7 @@ class _DeterministicActorStep(HERMixin):
             next_qs = self._q_values(self.critic_target, next_obs, next_actions, inference=True)
             # The min over twin critics (over one critic: that critic's value, exactly).
             next_q = next_qs[0] if len(next_qs) == 1 else th.cat(next_qs, dim=1).min(dim=1, keepdim=True).values
-            target = self._clip_target(batch.rewards + (1 - batch.dones) * self.gamma * next_q)
+            target = self._clip_target(batch.rewards + (1 - batch.dones) * _discounts(batch, self.gamma) * next_q)
 
         current_q = self._q_values(self.critic, obs, batch.actions)
         critic_loss = th.stack([F.mse_loss(q, target) for q in current_q]).sum()
@@ -296,7 +305,7 @@ class HerSAC(HERMixin, SAC):
             next_actions, next_log_prob = self.actor.action_log_prob(batch.next_observations)
             next_q = th.cat(self.critic_target(batch.next_observations, next_actions), dim=1)
             next_q = next_q.min(dim=1, keepdim=True).values - ent_coef * next_log_prob.reshape(-1, 1)
-            target = self._clip_target(batch.rewards + (1 - batch.dones) * self.gamma * next_q)
+            target = self._clip_target(batch.rewards + (1 - batch.dones) * _discounts(batch, self.gamma) * next_q)
 
         current_q = self.critic(batch.observations, batch.actions)
         critic_loss = 0.5 * th.stack([F.mse_loss(q, target) for q in current_q]).sum()
@@ -338,7 +347,9 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         tau=1.0 - agent.polyak,
         gamma=gamma,
         replay_buffer_class=FilledHerReplayBuffer,
-        replay_buffer_kwargs=dict(n_sampled_goal=agent.replay_k, goal_selection_strategy="future"),
+        replay_buffer_kwargs=dict(
+            n_sampled_goal=agent.replay_k, goal_selection_strategy="future", n_step=agent.n_step, gamma=gamma
+        ),
         policy_kwargs=dict(
             net_arch=[agent.hidden_size] * agent.n_hidden,
             activation_fn=ACTIVATIONS[plain(agent.activation)],

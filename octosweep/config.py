@@ -104,6 +104,9 @@ class AgentConfig:
     random_eps: float = 0.3
     noise_eps: float = 0.2
     replay_k: int = 4
+    # Critic targets over this many steps of an episode (n-step returns, rewards relabelled
+    # with the HER goal at every step); 1: the thesis's one-step target.
+    n_step: int = 1
     hidden_size: int = 256
     n_hidden: int = 3
     activation: Activation = Activation.relu
@@ -285,6 +288,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "agent.random_eps": (lambda v: 0 <= v <= 1, "in [0, 1]"),
     "agent.noise_eps": (lambda v: v >= 0, ">= 0"),
     "agent.replay_k": (lambda v: v >= 0, ">= 0"),
+    "agent.n_step": (lambda v: v >= 1, ">= 1"),
     "agent.hidden_size": (lambda v: v >= 1, ">= 1"),
     "agent.n_hidden": (lambda v: v >= 1, ">= 1"),
     "agent.gamma": (lambda v: v is None or 0 < v < 1, "in (0, 1) or null"),

@@ -12,6 +12,10 @@ place with SB3's own goal sampler, normalises each key once and hands the arrays
 without copying. It draws the same random numbers in the
 same order as SB3's ``sample`` and returns the same batch (the same rows, real ones first,
 the same values bit for bit); tests/test_fast_paths.py checks that against SB3's own code.
+With ``n_step`` > 1 a transition's target spans it and the next ``n_step - 1`` transitions of
+its episode (fewer where the episode ends first): the rewards of those steps, recomputed with
+the transition's HER goal for relabelled rows, discounted and summed, the next observation of
+the last step, and SB3's ``discounts`` (gamma ** steps) for the bootstrap.
 
 A checkpoint holds the buffer as a list of *chunks* applied in order to an empty buffer.
 A chunk holds the rows that a stretch of the buffer's stream of ``add`` calls wrote (rows
@@ -27,7 +31,7 @@ file of its own). Positions, fill and the open episodes' starts are plain values
 
 from __future__ import annotations
 
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -35,6 +39,15 @@ from stable_baselines3.common.buffers import DictReplayBufferSamples
 from stable_baselines3.her import HerReplayBuffer
 
 from octosweep.normalizer import ObsGoalNormalizer
+
+
+class _Window(NamedTuple):
+    """The n-step windows of a batch: buffer rows (batch, n_step), how many of them are in
+    the episode (``steps``, at least 1), and the last of those (``last``)."""
+
+    rows: np.ndarray
+    steps: np.ndarray
+    last: np.ndarray
 
 
 def _flat(array: np.ndarray) -> np.ndarray:
@@ -55,11 +68,18 @@ SNAPSHOT_AFTER = 2.0
 
 
 class FilledHerReplayBuffer(HerReplayBuffer):
-    """``HerReplayBuffer`` whose sampling cost grows with the batch, not with the buffer."""
+    """``HerReplayBuffer`` whose sampling cost grows with the batch, not with the buffer, and
+    which can return n-step returns (``n_step`` > 1, discounted by ``gamma``)."""
 
     _valid: np.ndarray | None = None  # flat indices (row * n_envs + env) of sampleable transitions
     added = 0  # rows added since the buffer was made or reset: where its stream is
     _empty = True  # no row written yet: nothing to clear before a load
+
+    def __init__(self, *args, n_step: int = 1, gamma: float = 0.99, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if n_step > 1 and self.copy_info_dict:
+            raise NotImplementedError("n-step returns relabel without the info dicts that copy_info_dict keeps")
+        self.n_step, self.gamma = int(n_step), float(gamma)
 
     def add(self, *args, **kwargs) -> None:
         self._valid = None
@@ -158,25 +178,26 @@ class FilledHerReplayBuffer(HerReplayBuffer):
         n_real = batch_size - nb_virtual
         flat = np.concatenate([sampled[nb_virtual:], sampled[:nb_virtual]])
         rows, envs = np.divmod(flat, self.n_envs)
+        # A transition's target looks at the next observation of the window's last step (of
+        # the transition itself, for one-step returns).
+        window = self._windows(rows, envs) if self.n_step > 1 else None
+        last = flat if window is None else window.last * self.n_envs + envs
         # Each key's observations and next observations, gathered into one array [obs, next].
         pairs = {}
         for key, value in self.observations.items():
             pair = pairs[key] = np.empty((2, batch_size, *value.shape[2:]), dtype=value.dtype)
             np.take(_flat(value), flat, axis=0, out=pair[0])
-            np.take(_flat(self.next_observations[key]), flat, axis=0, out=pair[1])
-        rewards = np.take(_flat(self.rewards), flat)
+            np.take(_flat(self.next_observations[key]), last, axis=0, out=pair[1])
 
         new_goals = self._sample_goals(rows[n_real:], envs[n_real:])  # HER's goal draw (SB3's)
         pairs["desired_goal"][:, n_real:] = new_goals  # in the observation and the next one
-        assert self.env is not None, "HerReplayBuffer needs its VecEnv to compute relabelled rewards"
-        relabelled = self.env.env_method(
-            "compute_reward",
-            pairs["achieved_goal"][1, n_real:],
-            new_goals,
-            [{} for _ in range(nb_virtual)],
-            indices=[0],
-        )[0]
-        rewards[n_real:] = relabelled.astype(np.float32)
+        if window is None:
+            rewards = np.take(_flat(self.rewards), flat)
+            rewards[n_real:] = self._relabelled_rewards(pairs["achieved_goal"][1, n_real:], new_goals)
+            discounts = None
+        else:
+            rewards, discounts = self._n_step_returns(window, envs, n_real, new_goals)
+        dones = np.take(_flat(self.dones), last) * (1 - np.take(_flat(self.timeouts), last))
 
         if isinstance(env, ObsGoalNormalizer):  # element-wise: both halves in one call per key
             pairs = {key: env.normalize(key, pair) for key, pair in pairs.items()}
@@ -185,17 +206,49 @@ class FilledHerReplayBuffer(HerReplayBuffer):
         else:
             obs = cast(dict[str, Any], self._normalize_obs({key: pair[0] for key, pair in pairs.items()}, env))
             next_obs = cast(dict[str, Any], self._normalize_obs({key: pair[1] for key, pair in pairs.items()}, env))
-        # Only dones that are not time-limit ends (SB3's handle_timeout_termination).
-        dones = np.take(_flat(self.dones), flat) * (1 - np.take(_flat(self.timeouts), flat))
         # Every array here is this batch's own: torch may take it without a copy.
         tensor = th.from_numpy if self.device.type == "cpu" else lambda a: self.to_torch(a, copy=False)
         return DictReplayBufferSamples(
             observations={key: tensor(value) for key, value in obs.items()},
             actions=tensor(np.take(_flat(self.actions), flat, axis=0)),
             next_observations={key: tensor(value) for key, value in next_obs.items()},
+            # Only dones that are not time-limit ends (SB3's handle_timeout_termination).
             dones=tensor(dones).reshape(-1, 1),
             rewards=tensor(self._normalize_reward(rewards.reshape(-1, 1), env)),
+            discounts=None if discounts is None else tensor(discounts.reshape(-1, 1)),
         )
+
+    def _relabelled_rewards(self, achieved: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """The env's reward for reaching ``achieved`` when the goal was ``goals`` (row by row)."""
+        assert self.env is not None, "HerReplayBuffer needs its VecEnv to compute relabelled rewards"
+        rewards = self.env.env_method("compute_reward", achieved, goals, [{} for _ in range(len(goals))], indices=[0])
+        return rewards[0].astype(np.float32)
+
+    def _windows(self, rows: np.ndarray, envs: np.ndarray) -> _Window:
+        """The rows of each sampled transition's n-step window: it and the ``n_step - 1``
+        transitions after it, cut at its episode's end (every sampled episode has ended)."""
+        offsets = (rows - self.ep_start[rows, envs]) % self.buffer_size
+        steps = np.minimum(self.n_step, self.ep_length[rows, envs] - offsets)
+        rows_ahead = (rows[:, None] + np.arange(self.n_step)) % self.buffer_size
+        return _Window(rows_ahead, steps, rows_ahead[np.arange(len(rows)), steps - 1])
+
+    def _n_step_returns(
+        self, window: _Window, envs: np.ndarray, n_real: int, new_goals: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each transition's discounted reward sum over its window, and gamma ** (its steps):
+        the stored rewards for the first ``n_real`` transitions, for the others the rewards of
+        their own steps recomputed with the HER goal drawn for the transition."""
+        rows, envs_ahead = window.rows, np.broadcast_to(envs[:, None], window.rows.shape)
+        rewards = self.rewards[rows, envs_ahead].astype(np.float32)
+        achieved = self.next_observations["achieved_goal"][rows[n_real:], envs_ahead[n_real:]]
+        goals = np.repeat(new_goals[:, None], self.n_step, axis=1)
+        flat_shape = (-1, achieved.shape[-1])
+        relabelled = self._relabelled_rewards(achieved.reshape(flat_shape), goals.reshape(flat_shape))
+        rewards[n_real:] = relabelled.reshape(rewards[n_real:].shape)
+        inside = np.arange(self.n_step) < window.steps[:, None]
+        powers = self.gamma ** np.arange(self.n_step, dtype=np.float32)
+        returns = (rewards * powers * inside).sum(axis=1, dtype=np.float32)
+        return returns, (self.gamma**window.steps).astype(np.float32)
 
     def _sb3_sample(self, batch_size: int, env=None) -> DictReplayBufferSamples:
         """SB3's own ``sample``, shown only the filled rows until the buffer wraps."""

@@ -55,6 +55,45 @@ def test_sample_is_sb3s_sample(replay_k: int, rollouts: int, full: bool) -> None
             assert np.array_equal(ours_rng, np.random.get_state()[1])  # the same draws, no more
 
 
+@pytest.mark.parametrize("rollouts", [2, 6])  # 6: the buffer has wrapped, mid-episode
+def test_n_step_returns_walk_each_episode(rollouts: int) -> None:
+    n = 3
+    trainer = filled(rollouts, f"agent.n_step={n}")
+    buffer, env = trainer.agent.replay_buffer, trainer.train_env
+    np.random.seed(0)
+    batch = buffer.sample(64, env=None)
+    # The same draws again: which transitions (real ones first) and which HER goals.
+    np.random.seed(0)
+    sampled = np.random.choice(buffer.valid_indices(), size=64, replace=True)
+    n_virtual = int(buffer.her_ratio * 64)
+    n_real = 64 - n_virtual
+    rows, envs = np.divmod(np.concatenate([sampled[n_virtual:], sampled[:n_virtual]]), buffer.n_envs)
+    goals = buffer._sample_goals(rows[n_real:], envs[n_real:])
+    seen_steps, seen_rewards = set(), set()
+    for i, (row, e) in enumerate(zip(rows, envs)):
+        goal = batch.observations["desired_goal"][i].numpy()
+        if i >= n_real:
+            assert np.array_equal(goal, goals[i - n_real])
+        episode_end = (buffer.ep_start[row, e] + buffer.ep_length[row, e] - 1) % buffer.buffer_size
+        total, r = 0.0, row
+        for k in range(n):  # walk the episode from the sampled row, at most n steps
+            achieved = buffer.next_observations["achieved_goal"][r, e]
+            reward = buffer.rewards[r, e] if i < n_real else env.env_method("compute_reward", achieved, goal, {})[0]
+            seen_rewards.add(float(reward))
+            total += buffer.gamma**k * reward
+            if r == episode_end or k == n - 1:
+                break
+            r = (r + 1) % buffer.buffer_size
+        seen_steps.add(k + 1)
+        assert batch.rewards[i, 0].item() == pytest.approx(total, rel=1e-6)
+        assert batch.discounts[i, 0].item() == pytest.approx(buffer.gamma ** (k + 1), rel=1e-6)
+        assert batch.dones[i, 0].item() == buffer.dones[r, e] * (1 - buffer.timeouts[r, e])
+        for key in ("observation", "achieved_goal"):
+            assert np.array_equal(batch.next_observations[key][i].numpy(), buffer.next_observations[key][r, e])
+    # Windows cut by an episode's end and whole ones; goals reached and not.
+    assert seen_steps == {1, 2, 3} and seen_rewards == {0.0, -1.0}
+
+
 def test_sampleable_transitions_follow_every_add() -> None:
     trainer = filled(2)
     buffer = trainer.agent.replay_buffer
@@ -120,7 +159,8 @@ def sb3_gradient_step(agent, batch) -> tuple[float, float, float]:
             next_actions = (next_actions + noise.clamp(-agent.target_noise_clip, agent.target_noise_clip)).clamp(-1, 1)
         next_q = th.cat(agent.critic_target(batch.next_observations, next_actions), dim=1)
         next_q = next_q.min(dim=1, keepdim=True).values
-        target = agent._clip_target(batch.rewards + (1 - batch.dones) * agent.gamma * next_q)
+        discount = agent.gamma if batch.discounts is None else batch.discounts
+        target = agent._clip_target(batch.rewards + (1 - batch.dones) * discount * next_q)
     current_q = agent.critic(batch.observations, batch.actions)
     critic_loss = sum(F.mse_loss(q, target) for q in current_q)
     agent.critic.optimizer.zero_grad()
@@ -137,9 +177,9 @@ def sb3_gradient_step(agent, batch) -> tuple[float, float, float]:
     return critic_loss.item(), actor_loss, current_q[0].mean().item()
 
 
-@pytest.mark.parametrize("algo", ["her_ddpg", "her_td3"])
-def test_gradient_step_is_sb3_modules_step(algo: str) -> None:
-    trainer = filled(2, f"agent={algo}", "agent.action_l2=1.0")
+@pytest.mark.parametrize("algo, n_step", [("her_ddpg", 1), ("her_td3", 1), ("her_ddpg", 3)])
+def test_gradient_step_is_sb3_modules_step(algo: str, n_step: int) -> None:
+    trainer = filled(2, f"agent={algo}", "agent.action_l2=1.0", f"agent.n_step={n_step}")
     ours = trainer.agent
     twin = Trainer(trainer.cfg, LocalComm(), seed=0)
     twin.load_state_dict(trainer.state_dict())
