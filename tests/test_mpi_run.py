@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import pickle
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import optuna
@@ -124,6 +126,27 @@ def test_multirun_on_two_ranks_per_job(tmp_path: Path) -> None:
     assert failed.status is JobStatus.FAILED
     assert "rank 1 failed: ValueError: toy failure on rank 1" in str(failed._return_value)
     assert proc.returncode != 0
+
+
+def test_a_stopped_sweep_stops_its_jobs_and_starts_no_more(tmp_path: Path) -> None:
+    sweep_dir = tmp_path / "sweep"
+    command = [str(TOY_APP), "-m", "hydra/launcher=mpi", f"hydra.sweep.dir={sweep_dir}", "hydra.sweep.subdir=${x}"]
+    parent = subprocess.Popen(
+        [sys.executable, *command, "x=1,4", "wait_for_signal=true"],
+        cwd=tmp_path,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    deadline = time.monotonic() + TIMEOUT_S
+    while not (sweep_dir / "1" / "started").exists() and time.monotonic() < deadline and parent.poll() is None:
+        time.sleep(0.1)
+    parent.send_signal(signal.SIGTERM)  # to the sweep alone, as `kill <pid>` or a scheduler sends it
+    output = parent.communicate(timeout=TIMEOUT_S)[0].decode()
+    assert parent.returncode == 75, output  # the requeue code: the same command resumes
+    assert (sweep_dir / "1" / "signalled").exists()  # the running job got the signal
+    assert not (sweep_dir / "4").exists()  # and the next one never started
+    assert "stopped by signal 15" in output
 
 
 def test_jobs_sharing_a_run_dir_are_refused(tmp_path: Path) -> None:

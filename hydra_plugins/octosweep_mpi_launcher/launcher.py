@@ -5,6 +5,10 @@ run of the app; when its ``mpi.ranks`` is above 1 the app spreads it over MPI ra
 (``octosweep.mpi_run``). The child writes its JobReturn next to its run directory
 (:class:`SaveJobReturn`), so return values and exceptions, ``optuna.TrialPruned`` included,
 reach the sweeper unchanged. A failed job is a FAILED JobReturn; the other jobs go on.
+
+A preemption signal to the sweep (SIGTERM, SIGUSR1, SIGUSR2: ``kill``, a scheduler) is passed
+on to the jobs running then, which checkpoint and end as a preempted run does; no job starts
+after it, and the sweep exits with the requeue code (75). The same command resumes it.
 """
 
 # No `from __future__ import annotations`: Hydra imports plugin modules outside sys.modules,
@@ -13,6 +17,7 @@ import logging
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -36,6 +41,7 @@ from octosweep.jobs import (
     child_overrides,
     load_job_return,
 )
+from octosweep.preemption import PreemptionGuard
 
 log = logging.getLogger(__name__)
 
@@ -67,22 +73,58 @@ class ChildJob:
     command: list[str]
     ranks: int
 
-    def run(self) -> JobReturn:
-        """Run the child to its end; its JobReturn, or a FAILED one if it left none."""
+    def run(self, children: "Children") -> JobReturn:
+        """Run the child to its end; its JobReturn, or a FAILED one if it left none (or if
+        the sweep was stopped before it started)."""
+        failed = JobReturn(overrides=self.overrides, status=JobStatus.FAILED, working_dir=str(self.run_dir))
+        if children.stopped:
+            failed.return_value = RuntimeError(f"job #{self.idx} not started: the sweep was stopped")
+            return failed
         (self.run_dir / RETURN_FILE).unlink(missing_ok=True)  # a stale one from a previous try
         output = self.run_dir / OUTPUT_FILE
         output.parent.mkdir(parents=True, exist_ok=True)
         start = time.monotonic()
         with output.open("wb") as out:
-            code = subprocess.run(self.command, stdout=out, stderr=subprocess.STDOUT).returncode
+            code = children.run(self.command, out)
         ret = load_job_return(self.run_dir / RETURN_FILE)
         if ret is None:  # the child died before Hydra finished the job (or failed to start)
-            ret = JobReturn(overrides=self.overrides, status=JobStatus.FAILED, working_dir=str(self.run_dir))
+            ret = failed
             ret.return_value = RuntimeError(
                 f"job #{self.idx} exited with {code} without a result; its output ends:\n{_tail(output)}"
             )
         log.info("#%d %s in %.0f s (%s)", self.idx, ret.status.name, time.monotonic() - start, output)
         return ret
+
+
+class Children:
+    """The child processes running now, so that a preemption signal to the sweep reaches them;
+    once one came (``stopped``), no child starts."""
+
+    def __init__(self) -> None:
+        self.stopped = False
+        self._running: set[subprocess.Popen] = set()
+        # The handler runs on the main thread, which otherwise never takes it: no deadlock.
+        self._lock = threading.Lock()
+
+    def run(self, command: list[str], out: Any) -> Optional[int]:
+        """Run ``command`` to its end (None: not started, the sweep was stopped)."""
+        with self._lock:
+            if self.stopped:
+                return None
+            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+            self._running.add(proc)
+        try:
+            return proc.wait()
+        finally:
+            with self._lock:
+                self._running.discard(proc)
+
+    def pass_on(self, signum: int) -> None:
+        """The sweep got ``signum``: pass it on to every running child, start no other."""
+        with self._lock:
+            self.stopped = True
+            for proc in self._running:
+                proc.send_signal(signum)
 
 
 def sweep_job(
@@ -154,9 +196,15 @@ class MpiLauncher(Launcher):
             log.warning("up to %d ranks on %d cores: the jobs will be slower than they would alone", widest, cores)
         for job in jobs:
             log.info("\t#%d : %s", job.idx, " ".join(filter_overrides(job.overrides)))
-        # Threads only wait on child processes, so a thread per running job is enough.
-        with ThreadPoolExecutor(max_workers=self.max_parallel) as pool:
-            return list(pool.map(ChildJob.run, jobs))
+        children = Children()
+        with PreemptionGuard(on_signal=children.pass_on) as guard:
+            # Threads only wait on child processes, so a thread per running job is enough.
+            with ThreadPoolExecutor(max_workers=self.max_parallel) as pool:
+                returns = list(pool.map(lambda job: job.run(children), jobs))
+            if guard.requested:
+                log.warning("stopped by signal %d: the running jobs checkpointed; run again to resume", guard.signum)
+                guard.end_preempted()
+        return returns
 
     def _job(self, idx: int, overrides: list[str]) -> ChildJob:
         """The child of job ``idx``: its run directory resolved as Hydra's sweep would."""

@@ -5,6 +5,8 @@ Every rank joins one collective, then rank ``fail_rank`` (if set) raises, or ran
 without fail-fast handling that is a hang. ``x=2`` raises on
 all ranks and ``x=3`` raises ``optuna.TrialPruned``; otherwise the job returns the sum of
 ``x`` over the ranks. Rank 0 writes that value to ``toy_result.json`` in the run directory.
+``wait_for_signal=true`` (one rank): write ``started`` in the run directory, wait for a
+preemption signal, write ``signalled`` and end as a preempted run does (exit 75).
 
 usage: python tests/mpi_workers/toy_app.py [x=1] [mpi.ranks=2] [fail_rank=1] [-m ...]
 """
@@ -12,6 +14,7 @@ usage: python tests/mpi_workers/toy_app.py [x=1] [mpi.ranks=2] [fail_rank=1] [-m
 import json
 import os
 import signal
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -22,6 +25,7 @@ from hydra.core.hydra_config import HydraConfig
 from mpi4py import MPI
 
 from octosweep import mpi_run
+from octosweep.preemption import PreemptionGuard
 
 
 @dataclass
@@ -34,6 +38,7 @@ class ToyConfig:
     x: int = 1
     fail_rank: Optional[int] = None
     kill_rank: Optional[int] = None
+    wait_for_signal: bool = False
     mpi: Mpi = field(default_factory=Mpi)
 
 
@@ -42,7 +47,17 @@ ConfigStore.instance().store(name="toy", node=ToyConfig)
 
 @hydra.main(version_base="1.3", config_name="toy")
 def main(cfg: ToyConfig) -> float:
-    result = Path(HydraConfig.get().runtime.output_dir) / "toy_result.json"
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    result = run_dir / "toy_result.json"
+    if cfg.wait_for_signal:
+        with PreemptionGuard() as guard:
+            (run_dir / "started").touch()
+            for _ in range(600):
+                if guard.requested:
+                    (run_dir / "signalled").touch()
+                    guard.end_preempted()
+                time.sleep(0.1)
+        raise TimeoutError("no signal came in 60 s")
     if mpi_run.maybe_relaunch(cfg):
         return json.loads(result.read_text())["value"]
     # Plain mpi4py, not octosweep's Comm: torch would triple these tests' start-up time.
