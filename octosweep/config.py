@@ -142,6 +142,10 @@ class ProtocolConfig:
 
     n_cycles: int = 50
     rollouts_per_cycle: int = 2
+    # Steps of a cycle's training rollouts; null: T, the thesis's (the task's
+    # max_episode_steps). Fewer: the episodes still open then are cut there (time-limit
+    # ends, so HER relabels within what was played) and the next cycle starts from a reset.
+    rollout_steps: Optional[int] = None
     n_batches: int = 40
     batch_size: int = 256
     n_test_rollouts: int = 10
@@ -298,6 +302,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "agent.policy_delay": (lambda v: v >= 1, ">= 1"),
     "protocol.n_cycles": (lambda v: v >= 1, ">= 1"),
     "protocol.rollouts_per_cycle": (lambda v: v >= 1, ">= 1"),
+    "protocol.rollout_steps": (lambda v: v is None or v >= 1, ">= 1 or null"),
     "protocol.n_batches": (lambda v: v >= 0, ">= 0"),
     "protocol.batch_size": (lambda v: v >= 1, ">= 1"),
     "protocol.n_test_rollouts": (lambda v: v >= 1, ">= 1"),

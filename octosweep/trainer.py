@@ -1,7 +1,7 @@
 """The thesis's training protocol (docs/environments.md, Agent and training protocol), one epoch at a time.
 
 An epoch is ``n_cycles`` cycles; a cycle collects ``rollouts_per_cycle`` episodes of T steps
-with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
+(``rollout_steps``, if set) with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
 replay buffer, runs ``n_batches`` gradient steps and Polyak-averages the targets once. At the
 end of an epoch ``n_test_rollouts`` deterministic episodes give the test success rate
 (averaged over ranks). A run is a loop of epochs that can stop after any cycle of them
@@ -128,7 +128,7 @@ class ReplayRecorder(StepRecorder):
         self.seen: list[dict[str, np.ndarray]] = []
 
     def after_step(self, t, obs, actions, new_obs, rewards, dones, infos, first) -> None:
-        self.trainer._store(obs, new_obs, actions, rewards, dones, infos, last=t == self.trainer.T - 1)
+        self.trainer._store(obs, new_obs, actions, rewards, dones, infos, last=t == self.trainer.rollout_steps - 1)
         self.seen.append(obs)
 
     def end(self) -> None:
@@ -147,6 +147,7 @@ class Trainer:
         th.set_flush_denormal(True)
         self.T = int(cfg.task.max_episode_steps)
         protocol = cfg.protocol
+        self.rollout_steps = self.T if protocol.rollout_steps is None else int(protocol.rollout_steps)
         self.train_env = make_vector_env(cfg, protocol.rollouts_per_cycle)
         self.test_env = make_vector_env(cfg, protocol.n_test_rollouts)
         spaces = cast(gym.spaces.Dict, self.train_env.observation_space).spaces
@@ -183,9 +184,9 @@ class Trainer:
         return np.where(pick[:, None], uniform, noisy).astype(np.float32)
 
     def rollout(self, env: SB3VectorEnv, reset_seed: int, train: bool) -> RolloutResult:
-        """T steps of every env from a reset (:func:`run_rollout`); in training, with
-        exploration, stored in the replay buffer; in a test, until every env's first episode
-        ended.
+        """T steps of every env from a reset (:func:`run_rollout`); in training,
+        ``rollout_steps`` with exploration, stored in the replay buffer; in a test, until
+        every env's first episode ended.
 
         The cycle's end cuts the episodes still open: that last transition is stored as a
         time-limit end, so HER sees only whole episodes. Under ``fixed_horizon`` every episode
@@ -195,7 +196,8 @@ class Trainer:
         if not train:
             # Only the first episodes count, and the next test rollout reseeds: stop there.
             return run_rollout(self.agent, env, self.T, reset_seed, first_episodes_only=True)
-        return run_rollout(self.agent, env, self.T, reset_seed, explore=self.explore, recorder=ReplayRecorder(self))
+        recorder = ReplayRecorder(self)
+        return run_rollout(self.agent, env, self.rollout_steps, reset_seed, explore=self.explore, recorder=recorder)
 
     def _store(self, obs, new_obs, actions, rewards, dones, infos, last: bool) -> None:
         next_obs = new_obs
