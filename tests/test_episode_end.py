@@ -205,3 +205,17 @@ def test_contradicting_env_kwargs_are_refused(overrides, message):
 def test_bad_episode_end_names_the_key():
     with pytest.raises(Exception, match="episode_end"):
         compose("protocol.episode_end=first_success")
+
+
+def test_rollout_steps_cut_the_cycles_episodes_as_time_limit_ends():
+    cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_steps=3")
+    trainer = Trainer(cfg, LocalComm(), seed=0)
+    buffer = trainer.agent.replay_buffer
+    trainer.rollout(trainer.train_env, reset_seed=0, train=True)
+    n_envs = trainer.train_env.num_envs
+    assert buffer.pos == 3 and trainer.env_steps == 3 * n_envs
+    # Every episode ended within the 3 steps: those still open at the cut as time-limit ends.
+    assert (buffer.ep_length[:3] > 0).all()
+    # (A success at the last step ends its episode itself: reward 0, a done that is no timeout.)
+    assert (buffer.dones[2] == 1).all() and np.array_equal(buffer.timeouts[2], buffer.rewards[2] != 0)
+    trainer.close()
