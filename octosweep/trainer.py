@@ -197,7 +197,10 @@ class Trainer:
             # Only the first episodes count, and the next test rollout reseeds: stop there.
             return run_rollout(self.agent, env, self.T, reset_seed, first_episodes_only=True)
         recorder = ReplayRecorder(self)
-        return run_rollout(self.agent, env, self.rollout_steps, reset_seed, explore=self.explore, recorder=recorder)
+        result = run_rollout(self.agent, env, self.rollout_steps, reset_seed, explore=self.explore, recorder=recorder)
+        # Rollouts shorter than T cut first episodes that had not ended: they failed so far.
+        result.successes += [0.0] * (env.num_envs - len(result.successes))
+        return result
 
     def _store(self, obs, new_obs, actions, rewards, dones, infos, last: bool) -> None:
         next_obs = new_obs

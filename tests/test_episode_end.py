@@ -211,8 +211,9 @@ def test_rollout_steps_cut_the_cycles_episodes_as_time_limit_ends():
     cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_steps=3")
     trainer = Trainer(cfg, LocalComm(), seed=0)
     buffer = trainer.agent.replay_buffer
-    trainer.rollout(trainer.train_env, reset_seed=0, train=True)
+    result = trainer.rollout(trainer.train_env, reset_seed=0, train=True)
     n_envs = trainer.train_env.num_envs
+    assert len(result.successes) == n_envs  # a first episode cut unfinished counts as failed
     assert buffer.pos == 3 and trainer.env_steps == 3 * n_envs
     # Every episode ended within the 3 steps: those still open at the cut as time-limit ends.
     assert (buffer.ep_length[:3] > 0).all()
