@@ -142,9 +142,9 @@ class ProtocolConfig:
 
     n_cycles: int = 50
     rollouts_per_cycle: int = 2
-    # Steps of a cycle's training rollouts; null: T, the thesis's (the task's
-    # max_episode_steps). Fewer: the episodes still open then are cut there (time-limit
-    # ends, so HER relabels within what was played) and the next cycle starts from a reset.
+    # Steps of a cycle's training rollouts, at most T (the task's max_episode_steps); null: T,
+    # the thesis's. Fewer: the episodes still open then are cut there (time-limit ends, so
+    # HER relabels within what was played) and the next cycle starts from a reset.
     rollout_steps: Optional[int] = None
     n_batches: int = 40
     batch_size: int = 256

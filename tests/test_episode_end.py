@@ -220,3 +220,10 @@ def test_rollout_steps_cut_the_cycles_episodes_as_time_limit_ends():
     # (A success at the last step ends its episode itself: reward 0, a done that is no timeout.)
     assert (buffer.dones[2] == 1).all() and np.array_equal(buffer.timeouts[2], buffer.rewards[2] != 0)
     trainer.close()
+
+
+def test_rollout_steps_are_at_most_the_episode():
+    cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_steps=50")
+    trainer = Trainer(cfg, LocalComm(), seed=0)
+    assert trainer.rollout_steps == 7
+    trainer.close()
