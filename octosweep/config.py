@@ -142,10 +142,11 @@ class ProtocolConfig:
 
     n_cycles: int = 50
     rollouts_per_cycle: int = 2
-    # Steps of a cycle's training rollouts, at most T (the task's max_episode_steps); null: T,
-    # the thesis's. Fewer: the episodes still open then are cut there (time-limit ends, so
-    # HER relabels within what was played) and the next cycle starts from a reset.
-    rollout_steps: Optional[int] = None
+    # A cycle's training rollouts last this share of T (the task's max_episode_steps, rounded,
+    # at least 2 steps or T); 1: T, the thesis's. Less: the episodes still open then are cut there
+    # (time-limit ends, so HER relabels within what was played) and the next cycle starts
+    # from a reset. Test rollouts always have the whole T.
+    rollout_share: float = 1.0
     n_batches: int = 40
     batch_size: int = 256
     n_test_rollouts: int = 10
@@ -302,7 +303,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "agent.policy_delay": (lambda v: v >= 1, ">= 1"),
     "protocol.n_cycles": (lambda v: v >= 1, ">= 1"),
     "protocol.rollouts_per_cycle": (lambda v: v >= 1, ">= 1"),
-    "protocol.rollout_steps": (lambda v: v is None or v >= 1, ">= 1 or null"),
+    "protocol.rollout_share": (lambda v: 0 < v <= 1, "in (0, 1]"),
     "protocol.n_batches": (lambda v: v >= 0, ">= 0"),
     "protocol.batch_size": (lambda v: v >= 1, ">= 1"),
     "protocol.n_test_rollouts": (lambda v: v >= 1, ">= 1"),

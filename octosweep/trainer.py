@@ -1,7 +1,7 @@
 """The thesis's training protocol (docs/environments.md, Agent and training protocol), one epoch at a time.
 
 An epoch is ``n_cycles`` cycles; a cycle collects ``rollouts_per_cycle`` episodes of T steps
-(or ``rollout_steps``, if fewer) with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
+(``rollout_share`` of them) with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
 replay buffer, runs ``n_batches`` gradient steps and Polyak-averages the targets once. At the
 end of an epoch ``n_test_rollouts`` deterministic episodes give the test success rate
 (averaged over ranks). A run is a loop of epochs that can stop after any cycle of them
@@ -147,7 +147,9 @@ class Trainer:
         th.set_flush_denormal(True)
         self.T = int(cfg.task.max_episode_steps)
         protocol = cfg.protocol
-        self.rollout_steps = min(self.T, protocol.rollout_steps or self.T)
+        # At least 2 steps: a rollout of first steps alone shows nothing of what comes after
+        # them (RandomDirection's T is 2).
+        self.rollout_steps = min(self.T, max(2, round(protocol.rollout_share * self.T)))
         self.train_env = make_vector_env(cfg, protocol.rollouts_per_cycle)
         self.test_env = make_vector_env(cfg, protocol.n_test_rollouts)
         spaces = cast(gym.spaces.Dict, self.train_env.observation_space).spaces

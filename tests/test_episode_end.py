@@ -207,8 +207,8 @@ def test_bad_episode_end_names_the_key():
         compose("protocol.episode_end=first_success")
 
 
-def test_rollout_steps_cut_the_cycles_episodes_as_time_limit_ends():
-    cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_steps=3")
+def test_a_rollout_share_cuts_the_cycles_episodes_as_time_limit_ends():
+    cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_share=0.4")
     trainer = Trainer(cfg, LocalComm(), seed=0)
     buffer = trainer.agent.replay_buffer
     result = trainer.rollout(trainer.train_env, reset_seed=0, train=True)
@@ -222,8 +222,9 @@ def test_rollout_steps_cut_the_cycles_episodes_as_time_limit_ends():
     trainer.close()
 
 
-def test_rollout_steps_are_at_most_the_episode():
-    cfg = compose(*TINY, "task=empty_randomized", "task.max_episode_steps=7", "protocol.rollout_steps=50")
+@pytest.mark.parametrize("share, T, steps", [(1.0, 7, 7), (0.5, 7, 4), (0.01, 7, 2), (0.01, 1, 1)])
+def test_a_rollout_share_is_rounded_to_at_least_two_steps(share, T, steps):
+    cfg = compose(*TINY, "task=empty_randomized", f"task.max_episode_steps={T}", f"protocol.rollout_share={share}")
     trainer = Trainer(cfg, LocalComm(), seed=0)
-    assert trainer.rollout_steps == 7
+    assert trainer.rollout_steps == steps
     trainer.close()

@@ -1,14 +1,25 @@
-# her_ddpg with 3 x 128 networks instead of 3 x 256: the best of the solve_fast search
-# (conf/search/solve_fast.yaml; 12 trials on WallFar and Office, seeds 1000-1002, study in
-# multirun/solve_fast). Its trial 7 solved WallFar on 3 of 3 seeds in 76-85 CPU seconds,
-# where her_ddpg takes about 160; 3 x 64 and 2 x 64 solved it on 0 and 1 of 3. None of the
-# 12 trials solved Office within the search's 90 CPU seconds. The side-by-side measurement
-# on fresh seeds is docs/results/time_to_solve.
-# Tried on top of it, one change at a time, and not kept (docs/results/her_fast_tuning):
-# learning rates 2e-3 with 80 batches a cycle solved WallFar in 20 % fewer updates on seeds
-# 1000-1001, yet in more on fresh seeds 0-1 and on Office; 80 batches alone, batch 128 or
-# 512, gamma 0.98 and a target update every gradient step were no faster.
+# @package _global_
+# her_ddpg with 3 x 128 networks instead of 3 x 256, whose cycles play a quarter of an
+# episode: training rollouts of T / 4 steps (Office 250, the rooms and WallFar 50; at least
+# 2, so RandomDirection keeps its T of 2), cut as time-limit ends, the next cycle from a
+# fresh reset. Test rollouts keep the whole T.
+# - 3 x 128: the best of the solve_fast search (conf/search/solve_fast.yaml; 12 trials on
+#   WallFar and Office, seeds 1000-1002): WallFar on 3 of 3 seeds in half her_ddpg's CPU time;
+#   3 x 64 and 2 x 64 solved it on 0 and 1 of 3.
+# - Short rollouts (protocol.rollout_share), found after it, one change at a time on seeds
+#   0-1 (updates to solve): WallFar 14,000 / 14,800 at T steps, 12,400 / 11,600 at 100,
+#   6,400 / 12,000 at 50; Office 18,400 / 18,400 at T, 10,800 / 12,400 at 200, and not within
+#   12,400 at 50 (its goals lie farther than 50 steps); RandomDirection at 1 step stayed at
+#   0.2. More resets give more starts and goals per update, and a cycle costs fewer steps.
+# Tried on top of 3 x 128 and not kept (docs/results/her_fast_tuning): learning rates 2e-3
+# with 80 batches a cycle, 80 batches alone, batch 128 or 512, gamma 0.98, a target update
+# every gradient step, Polyak 0.9, 3-step returns (agent.n_step=3), 2 MPI ranks.
+# The side-by-side measurement on fresh seeds: docs/results/short_rollouts.
+# A preset of agent and protocol both, hence the global package.
 defaults:
-  - her_ddpg
-name: her_fast
-hidden_size: 128
+  - her_ddpg@agent
+agent:
+  name: her_fast
+  hidden_size: 128
+protocol:
+  rollout_share: 0.25
