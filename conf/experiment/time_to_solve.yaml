@@ -1,6 +1,6 @@
 # @package _global_
-# The tuned preset against the defaults, side by side: agent=her_fast (conf/agent/her_fast.yaml,
-# from the solve_fast search) and her_ddpg on the six room and Office tasks and RandomDirection
+# The tuned preset against the defaults, side by side: agent=her_fast (conf/agent/her_fast.yaml:
+# the solve_fast search's 3 x 128, with short rollouts) and her_ddpg on the six room and Office tasks and RandomDirection
 # (sparse, continuous; the thesis's cells, +cell) in the absolute frame, on 5 seeds (0-4; the search ran on 1000-1002).
 # Every run stops once its test success holds 0.9 for 2 epochs, within budget=long's 750
 # cycles (her_ddpg's 30,000 updates, which solve the wall tasks and Office), cut into epochs
@@ -8,8 +8,9 @@
 # would make 100 cycles the least time to solve.
 # Each seed's pair of runs runs at once, two runs at a time, so both see the same machine.
 #   python -m octosweep -m +experiment=time_to_solve
-#   python -m analysis.results multirun/time_to_solve --out docs/results/time_to_solve \
-#     --command "python -m octosweep -m +experiment=time_to_solve"
+#   python -m analysis.results multirun/time_to_solve --out docs/results/<page>
+# (docs/results/short_rollouts holds it on Office and WallFar; docs/results/time_to_solve
+# on every task, with her_fast before its short rollouts: protocol.rollout_share=1).
 defaults:
   - override /hydra/launcher: mpi
 
