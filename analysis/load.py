@@ -9,15 +9,17 @@ a load never fails because of one bad run.
 
 from __future__ import annotations
 
+import functools
 import glob
 import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence, cast
 
 import pandas as pd
 import yaml
+from omegaconf import OmegaConf
 
 # Files whose presence marks a directory as a run directory (any one suffices, so that a
 # run killed before it wrote its config is still found and reported).
@@ -95,6 +97,21 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             flat[name] = value
     return flat
+
+
+@functools.cache
+def schema_defaults() -> dict[str, Any]:
+    """octosweep's config keys with a default, flattened: what a run whose config.yaml lacks
+    one (made before the key existed) ran with, since a new key's default keeps what came
+    before (protocol.rollout_share=1, agent.n_step=1)."""
+    from octosweep.config import AgentConfig, Config, TaskConfig
+
+    defaults: dict[str, Any] = {}
+    # Config's agent and task are MISSING (a config group picks them): their schemas apart.
+    for prefix, schema in (("", Config), ("agent.", AgentConfig), ("task.", TaskConfig)):
+        tree = OmegaConf.to_container(OmegaConf.structured(schema), throw_on_missing=False, enum_to_str=True)
+        defaults.update(flatten(cast(dict, tree), prefix))
+    return {key: value for key, value in defaults.items() if value != "???"}
 
 
 def expand_roots(patterns: Sequence[str | Path]) -> list[Path]:
@@ -205,6 +222,7 @@ def _load_one(
         raise _Skip("no config.yaml")
     try:
         config = flatten(_read_yaml(config_path))
+        config |= {key: value for key, value in schema_defaults().items() if key not in config}
     except (OSError, ValueError, yaml.YAMLError) as exc:
         raise _Skip(f"config.yaml unreadable: {str(exc).splitlines()[0]}") from None
     try:
@@ -337,7 +355,13 @@ _NOT_A_VARIANT = re.compile(
 
 def differing_keys(runs: pd.DataFrame, keys: Sequence[str]) -> list[str]:
     """The keys among ``keys`` whose values are not all equal across ``runs``."""
-    return [k for k in keys if k in runs.columns and runs[k].astype(str).nunique(dropna=False) > 1]
+    # A key that one run's config has as null and another's lacks (a key since removed) is
+    # the same null in both.
+    return [k for k in keys if k in runs.columns and _as_text(runs[k]).nunique() > 1]
+
+
+def _as_text(values: pd.Series) -> pd.Series:
+    return values.astype(object).where(values.notna(), None).astype(str)
 
 
 def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[str]:

@@ -215,6 +215,23 @@ def test_a_preset_with_overrides_is_a_variant_of_its_own(tmp_path: Path) -> None
     assert variant["WallFar/ddpg0"] == "her_ddpg / 0.001"
 
 
+def test_a_key_added_since_a_run_takes_its_default(tmp_path: Path) -> None:
+    # Runs made before protocol.rollout_share existed, beside runs that record its default,
+    # and runs that recorded protocol.rollout_steps (a key since removed) as null.
+    root = tmp_path / "sweep"
+    for seed in range(2):
+        write_run(root / f"old{seed}", [0.0], seed=seed)
+        new = write_run(root / f"new{seed}", [0.0], seed=seed)
+        config = yaml.safe_load((new / "config.yaml").read_text())
+        config["protocol"] |= {"rollout_share": 1.0, "rollout_steps": None}
+        (new / "config.yaml").write_text(yaml.safe_dump(config))
+        write_run(root / f"short{seed}", [1.0], seed=seed, agent="her_fast")
+    runset = load_runs([root])
+    assert set(runset.runs["protocol.rollout_share"]) == {1.0}
+    variant = assign_variants(runset.runs, config_keys=runset.config_keys).set_index("run")["variant"]
+    assert variant["old0"] == variant["new1"] == "her_ddpg" and variant["short0"] == "her_fast"
+
+
 def test_load_globs_and_several_roots(sweep: Path, tmp_path: Path) -> None:
     other = tmp_path / "other"
     write_run(other, [0.5], seed=7)
