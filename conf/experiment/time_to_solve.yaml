@@ -9,8 +9,9 @@
 # Each seed's pair of runs runs at once, two runs at a time, so both see the same machine.
 #   python -m octosweep -m +experiment=time_to_solve
 #   python -m analysis.results multirun/time_to_solve --out docs/results/<page>
-# (docs/results/short_rollouts holds it on Office and WallFar; docs/results/time_to_solve
-# on every task, with her_fast before its short rollouts: protocol.rollout_share=1).
+# (docs/results/short_rollouts: both agents on Office and WallFar, her_fast on the other
+# rooms; docs/results/time_to_solve: every task, her_fast before its short rollouts, which
+# protocol.rollout_share=1 gives back).
 defaults:
   - override /hydra/launcher: mpi
 
