@@ -17,7 +17,8 @@
 # gamma 0.98, a target update every gradient step; and on WallFar seeds 0-1, Polyak 0.9 and
 # 3-step returns (agent.n_step=3: neither solved within 14,400 updates), 2 MPI ranks
 # (11,600 / 16,800 updates, no less wall time a cycle on this 2-core machine).
-# The side-by-side measurement on fresh seeds: docs/results/short_rollouts.
+# The side-by-side measurement on fresh seeds: docs/results/short_rollouts (Office and WallFar
+# 3.3-3.4x faster than her_ddpg, 5/5; WallBlind only 4/5: protocol.rollout_share=1 there).
 # A preset of agent and protocol both, hence the global package.
 defaults:
   - her_ddpg@agent
