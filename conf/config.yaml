@@ -4,6 +4,9 @@ defaults:
   - schema
   - task: random_direction
   - agent: her_ddpg
+  # An agent preset's settings for one task, where the task needs other values than the
+  # preset's (conf/tuned/<agent>_<task>.yaml, as rl-baselines3-zoo keeps hyperparameters per env).
+  - optional tuned: ${agent}_${task}
   - _self_
 
 # Every key and its default is the schema's (octosweep/config.py, `Config`: seed, epochs,

@@ -46,6 +46,10 @@ def test_training_commands_get_a_tiny_budget() -> None:
     assert shrink("make sweep").startswith("make sweep ARGS='epochs=1 ")
     assert "hydra.sweeper.params.seed=0" in shrink("make repro")
     assert shrink("make bench") == "make bench BENCH_ARGS=--smoke"
+    assert (
+        shrink(".venv/bin/python -m benchmarks.peer --tasks office")
+        == ".venv/bin/python -m benchmarks.peer --tasks office --smoke"
+    )
     assert shrink(".venv/bin/python -m octosweep --help") == ".venv/bin/python -m octosweep --help"
     assert (
         shrink(".venv/bin/python -m analysis.report multirun/quick")

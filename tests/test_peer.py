@@ -7,7 +7,16 @@ import json
 import pytest
 
 from analysis.stats import solved_quantile as quantile
-from benchmarks.peer import ours_overrides, peer_run, read_result, summarize, table
+from benchmarks.peer import (
+    append_finished,
+    load_finished,
+    ours_overrides,
+    page,
+    peer_run,
+    read_result,
+    summarize,
+    table,
+)
 
 RESULT = {
     "status": "complete",
@@ -105,3 +114,54 @@ def test_ours_overrides_keep_the_users_keys():
         "progress_bar=false",
     ]
     assert "evaluate=false" not in ours_overrides("wall_near", 0, 0.9, 30, ["agent=her_sac", "evaluate=true"])
+
+
+def test_finished_runs_are_read_back_and_runs_of_other_settings_refused(tmp_path):
+    log = tmp_path / "peer.runs.jsonl"
+    settings = {"threshold": 0.9, "peer": {"budget": 100}, "ours": {"epochs": 2, "overrides": ["agent=her_fast"]}}
+    assert load_finished(log, settings) == []
+    done = {"side": "peer", "task": "wall_near", "seed": 0, "solved": {"wall_s": 1.0}}
+    failed = {"side": "ours", "task": "wall_near", "seed": 0, "error": "the app failed (1)"}
+    append_finished(log, settings, done)
+    append_finished(log, settings, failed)
+    with log.open("a") as f:
+        f.write('{"side": "ours", "ta')  # a kill in the middle of a line
+    assert load_finished(log, settings) == [done]  # the failed run is run again
+    with pytest.raises(SystemExit, match="other settings"):
+        load_finished(log, {**settings, "threshold": 0.8})
+
+
+def test_page_sets_both_sides_and_their_ratio_side_by_side():
+    solved = {"threshold": 0.9, "epoch": 1, "wall_s": 10.0, "updates": 100, "env_steps": 1000}
+    records = [
+        {"side": "ours", "task": "wall_near", "seed": 0, "solved": solved},
+        {"side": "peer", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 30.0}},
+    ]
+    report = {
+        "threshold": 0.9,
+        "seeds": [0],
+        "sb3_version": "2",
+        "peer": {
+            "learning_starts": 1000,
+            "batch_size": 256,
+            "policy_kwargs": {"net_arch": [256, 256]},
+            "replay_buffer_kwargs": {"n_sampled_goal": 4},
+            "eval_every": 1000,
+            "eval_episodes": 10,
+            "budget": 30000,
+        },
+        "ours": {"epochs": 75, "overrides": ["agent=her_fast"]},
+        "parallel": 1,
+        "cpu_count": 2,
+        "platform": "Linux",
+        "load_average_before": [1.0],
+        "load_average_after": [1.0],
+        "summary": {
+            "wall_near": {side: summarize([r for r in records if r["side"] == side]) for side in ("peer", "ours")}
+        },
+        "runs": records,
+    }
+    text = page(report, "python -m benchmarks.peer --tasks wall_near")
+    row = next(line for line in text.splitlines() if line.startswith("| wall_near"))
+    assert row.split(" | ")[1:6] == ["1 / 1", "1 / 1", "30.0 [30.0, 30.0]", "10.0 [10.0, 10.0]", "3.0x"]
+    assert "`python -m benchmarks.peer --tasks wall_near`" in text

@@ -66,6 +66,25 @@ def test_every_task_config_names_a_registered_id(task):
     assert spec.max_episode_steps == cfg.task.max_episode_steps
 
 
+@pytest.mark.parametrize("tuned", sorted(p.stem for p in (CONF / "tuned").glob("*.yaml")))
+def test_every_tuned_file_names_an_agent_and_a_task(tuned):
+    # A misspelt name would never apply (the defaults entry is optional), so say so here.
+    pairs = {f"{a.stem}_{t.stem}" for a in (CONF / "agent").glob("*.yaml") for t in (CONF / "task").glob("*.yaml")}
+    assert tuned in pairs
+
+
+def test_a_tuned_file_applies_to_its_agent_on_its_task_only():
+    def share(*overrides: str) -> float:
+        return compose(*overrides).protocol.rollout_share
+
+    # conf/tuned/her_fast_wall_blind.yaml: her_fast's short rollouts, longer on WallBlind.
+    assert share("agent=her_fast", "task=wall_blind") == share("agent=her_fast", "+cell=wall_blind") == 0.5
+    assert share("+experiment=time_to_solve", "agent=her_fast", "+cell=wall_blind") == 0.5
+    assert share("agent=her_fast", "task=wall_far") == 0.2
+    assert share("agent=her_ddpg", "task=wall_blind") == 1.0
+    assert share("agent=her_fast", "task=wall_blind", "protocol.rollout_share=0.3") == 0.3  # the command line wins
+
+
 def test_quick_sweep_then_report(tmp_path):
     sweep = tmp_path / "sweep"
     run_app(
