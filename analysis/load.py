@@ -367,14 +367,15 @@ def _as_text(values: pd.Series) -> pd.Series:
 def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[str]:
     """The keys that define a variant: the VARIANT_KEYS that differ between runs, and the
     config keys that still differ between runs of one task that agree on those (a preset
-    beside the same preset with overrides: two configurations, not one); if no VARIANT_KEY
-    differs, the differing config keys (a sweep over hyperparameters). Seeds excluded."""
+    beside the same preset with overrides: two configurations, not one; with no VARIANT_KEY
+    differing, a sweep over hyperparameters). A key that differs only from task to task (a
+    preset's values for one task, conf/tuned/) makes no variant. Seeds excluded."""
     others = [k for k in config_keys if not _NOT_A_VARIANT.search(k)]
     keys = differing_keys(runs, VARIANT_KEYS)
-    if not keys:
-        return differing_keys(runs, others)
     others = [k for k in others if k not in keys]
     within = [*keys, "task"] if "task" in runs.columns else keys
+    if not within:
+        return differing_keys(runs, others)
     split: dict[str, None] = {}
     for _, group in runs.groupby(within, sort=False, dropna=False):
         split.update(dict.fromkeys(differing_keys(group, others)))

@@ -215,6 +215,24 @@ def test_a_preset_with_overrides_is_a_variant_of_its_own(tmp_path: Path) -> None
     assert variant["WallFar/ddpg0"] == "her_ddpg / 0.001"
 
 
+def test_a_key_that_differs_only_between_tasks_makes_no_variant(tmp_path: Path) -> None:
+    # A preset's values for one task (conf/tuned/): her_fast with other protocol values on WallBlind.
+    root = tmp_path / "sweep"
+    for seed in range(2):
+        for task, n_batches in (("WallFar", 40), ("WallBlind", 80)):
+            same = dict(task=task, task_id=f"octree/{task}-v0", seed=seed)
+            write_run(root / task / f"fast{seed}", [1.0], **same, agent="her_fast", n_batches=n_batches)
+    runset = load_runs([root])
+    assert set(assign_variants(runset.runs, config_keys=runset.config_keys)["variant"]) == {"all"}
+    for seed in range(2):
+        for task in ("WallFar", "WallBlind"):
+            write_run(root / task / f"ddpg{seed}", [0.0], task=task, task_id=f"octree/{task}-v0", seed=seed)
+    runset = load_runs([root])
+    variant = assign_variants(runset.runs, config_keys=runset.config_keys).set_index("run")["variant"]
+    assert variant["WallBlind/fast0"] == variant["WallFar/fast1"] == "her_fast"
+    assert variant["WallBlind/ddpg1"] == "her_ddpg"
+
+
 def test_a_key_added_since_a_run_takes_its_default(tmp_path: Path) -> None:
     # Runs made before protocol.rollout_share existed, beside runs that record its default,
     # and runs that recorded protocol.rollout_steps (a key since removed) as null.
