@@ -100,7 +100,15 @@ def make_env(task: str):
     from octosweep.environment import env_kwargs
 
     cfg = compose(f"task={task}", "goal_frame=absolute")
-    return gym.make(cfg.task.id, max_episode_steps=cfg.task.max_episode_steps, **env_kwargs(cfg))
+    env = gym.make(cfg.task.id, max_episode_steps=cfg.task.max_episode_steps, **env_kwargs(cfg))
+    if env.observation_space["observation"].shape == (0,):
+        # WallBlind in the absolute frame observes nothing but its goals, and SB3's predict
+        # cannot reshape a zero-size key: one constant 0 stands in, which tells the agent nothing.
+        space = gym.spaces.Dict(
+            {**env.observation_space.spaces, "observation": gym.spaces.Box(0.0, 0.0, (1,), np.float32)}
+        )
+        env = gym.wrappers.TransformObservation(env, lambda obs: {**obs, "observation": np.zeros(1, np.float32)}, space)
+    return env
 
 
 def solve_callback(eval_env, eval_every: int, eval_episodes: int, threshold: float, eval_seed: int):
@@ -318,7 +326,18 @@ def run_line(record: dict) -> str:
 
 def run_job(job: tuple[str, dict]) -> dict:
     kind, kwargs = job
-    return peer_run(**kwargs) if kind == "peer" else ours_run(**kwargs)
+    if kind == "ours":
+        return ours_run(**kwargs)
+    try:
+        return peer_run(**kwargs)
+    except Exception as error:  # one failed run is reported with the others, not the end of them all
+        return {
+            "side": "peer",
+            "task": kwargs["task"],
+            "seed": kwargs["seed"],
+            "error": f"{type(error).__name__}: {error}",
+            "solved": {"threshold": kwargs["threshold"], **dict.fromkeys(METRICS)},
+        }
 
 
 def load_finished(path: Path, settings: dict) -> list[dict]:
@@ -503,7 +522,7 @@ def main() -> None:
         print(f"wrote {args.page / 'README.md'}")
     failed = [r for r in records if "error" in r]
     if failed:
-        raise SystemExit(f"{len(failed)} run(s) of the app failed (see 'error' in {out})")
+        raise SystemExit(f"{len(failed)} run(s) failed (see 'error' in {out})")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from analysis.stats import solved_quantile as quantile
 from benchmarks.peer import (
     append_finished,
     load_finished,
+    make_env,
     ours_overrides,
     page,
     peer_run,
@@ -165,3 +166,23 @@ def test_page_sets_both_sides_and_their_ratio_side_by_side():
     row = next(line for line in text.splitlines() if line.startswith("| wall_near"))
     assert row.split(" | ")[1:6] == ["1 / 1", "1 / 1", "30.0 [30.0, 30.0]", "10.0 [10.0, 10.0]", "3.0x"]
     assert "`python -m benchmarks.peer --tasks wall_near`" in text
+
+
+def test_the_peer_runs_where_the_observation_is_empty():
+    # WallBlind (absolute frame) observes only its goals: SB3's predict cannot take a zero-size key.
+    env = make_env("wall_blind")
+    obs, _ = env.reset(seed=0)
+    assert obs["observation"].tolist() == [0.0] and env.observation_space["observation"].shape == (1,)
+    record = peer_run(
+        "wall_blind",
+        seed=0,
+        budget=260,
+        eval_every=130,
+        eval_episodes=1,
+        learning_starts=210,
+        batch_size=16,
+        buffer_size=1000,
+        policy_kwargs={"net_arch": [16]},
+    )
+    assert [p["env_steps"] for p in record["curve"]] == [130, 260]
+    assert record["curve"][-1]["updates"] == 260 - 210 - 1  # it trained
