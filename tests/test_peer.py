@@ -29,18 +29,13 @@ RESULT = {
     "seed": 0,
 }
 
+# The peer at a size that trains in a second.
+TINY_PEER = {"batch_size": 16, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}}
+
 
 def test_peer_run_gives_a_well_formed_record():
     record = peer_run(
-        "random_direction",
-        seed=0,
-        budget=60,
-        eval_every=20,
-        eval_episodes=2,
-        learning_starts=20,
-        batch_size=16,
-        buffer_size=1000,
-        policy_kwargs={"net_arch": [16]},
+        "random_direction", seed=0, budget=60, eval_every=20, eval_episodes=2, learning_starts=20, **TINY_PEER
     )
     assert record["side"] == "peer" and record["task"] == "random_direction" and record["seed"] == 0
     solved = record["solved"]
@@ -174,15 +169,7 @@ def test_the_peer_runs_where_the_observation_is_empty():
     obs, _ = env.reset(seed=0)
     assert obs["observation"].tolist() == [0.0] and env.observation_space["observation"].shape == (1,)
     record = peer_run(
-        "wall_blind",
-        seed=0,
-        budget=260,
-        eval_every=130,
-        eval_episodes=1,
-        learning_starts=210,
-        batch_size=16,
-        buffer_size=1000,
-        policy_kwargs={"net_arch": [16]},
+        "wall_blind", seed=0, budget=260, eval_every=130, eval_episodes=1, learning_starts=210, **TINY_PEER
     )
     assert [p["env_steps"] for p in record["curve"]] == [130, 260]
     assert record["curve"][-1]["updates"] == 260 - 210 - 1  # it trained
