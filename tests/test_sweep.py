@@ -77,12 +77,23 @@ def test_a_tuned_file_applies_to_its_agent_on_its_task_only():
     def share(*overrides: str) -> float:
         return compose(*overrides).protocol.rollout_share
 
-    # conf/tuned/her_fast_wall_blind.yaml: her_fast's short rollouts, longer on WallBlind.
+    # conf/tuned/: her_fast's short rollouts longer on WallBlind, and more of them on RandomDirection.
     assert share("agent=her_fast", "task=wall_blind") == share("agent=her_fast", "+cell=wall_blind") == 0.5
     assert share("+experiment=time_to_solve", "agent=her_fast", "+cell=wall_blind") == 0.5
     assert share("agent=her_fast", "task=wall_far") == 0.2
     assert share("agent=her_ddpg", "task=wall_blind") == 1.0
     assert share("agent=her_fast", "task=wall_blind", "protocol.rollout_share=0.3") == 0.3  # the command line wins
+    rollouts = {
+        (agent, task): compose(f"agent={agent}", f"task={task}").protocol.rollouts_per_cycle
+        for agent in ("her_fast", "her_ddpg")
+        for task in ("random_direction", "wall_blind")
+    }
+    assert rollouts == {
+        ("her_fast", "random_direction"): 16,
+        ("her_fast", "wall_blind"): 2,
+        ("her_ddpg", "random_direction"): 2,
+        ("her_ddpg", "wall_blind"): 2,
+    }
 
 
 def test_quick_sweep_then_report(tmp_path):

@@ -19,7 +19,8 @@
 # (11,600 / 16,800 updates, no less wall time a cycle on this 2-core machine).
 # The side-by-side measurement on fresh seeds: docs/results/short_rollouts (Office and WallFar
 # 3.3-3.4x faster than her_ddpg, 5/5; WallBlind only 4/5, so on WallBlind her_fast plays half
-# of T: conf/tuned/her_fast_wall_blind.yaml).
+# of T: conf/tuned/her_fast_wall_blind.yaml). On RandomDirection it collects 16 episodes a
+# cycle: conf/tuned/her_fast_random_direction.yaml.
 # A preset of agent and protocol both, hence the global package.
 defaults:
   - her_ddpg@agent
