@@ -87,7 +87,19 @@ NOISE_STD = 0.2
 EVAL_SEED_OFFSET = 10_000
 
 # --smoke: a tiny budget on both sides, one seed, in reports/bench/smoke/: checks that it runs.
-SMOKE_PEER = {"budget": 400, "eval_every": 200, "eval_episodes": 2, "learning_starts": 200}
+# SB3 samples only once an episode has ended: the peer trains from step T + 1 of T + 200.
+SMOKE_PEER = {"eval_every": 200, "eval_episodes": 2}
+SMOKE_PEER_STEPS = 200
+
+
+def smoke_budget(task: str) -> dict:
+    """--smoke's peer budget for ``task``: its first episode, then a few updates."""
+    from octosweep.config import compose
+
+    horizon = compose(f"task={task}").task.max_episode_steps
+    return {"budget": horizon + SMOKE_PEER_STEPS, "learning_starts": horizon + 1}
+
+
 SMOKE_OURS = ["protocol.n_cycles=1", "protocol.n_batches=2", "protocol.n_test_rollouts=2", "agent.hidden_size=16"]
 
 
@@ -375,6 +387,10 @@ def _number(v: float | None) -> str:
     return "-" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.1f}"
 
 
+def _count(v: int | str) -> str:
+    return f"{v:,}" if isinstance(v, int) else v
+
+
 def _iqr(stat: dict) -> str:
     return f"{_number(stat['median'])} [{_number(stat['q1'])}, {_number(stat['q3'])}]"
 
@@ -391,11 +407,11 @@ def page(report: dict, command: str) -> str:
         f"- Command: `{command}`",
         f"- Peer: stable-baselines3 {report['sb3_version']} `TD3` + `HerReplayBuffer` + `model.learn`, "
         f"rl-baselines3-zoo's settings for goal envs (benchmarks/peer.py, PEER): one update per env step "
-        f"after {peer['learning_starts']:,} steps, batch {peer['batch_size']}, "
+        f"after {_count(peer['learning_starts'])} steps, batch {peer['batch_size']}, "
         f"{' x '.join(map(str, peer['policy_kwargs']['net_arch']))} networks, HER future k = "
         f"{peer['replay_buffer_kwargs']['n_sampled_goal']}; test success of the deterministic policy "
         f"every {peer['eval_every']:,} env steps on {peer['eval_episodes']} episodes; at most "
-        f"{peer['budget']:,} env steps.",
+        f"{_count(peer['budget'])} env steps.",
         f"- Ours: `python -m octosweep task=<task> goal_frame=absolute seed=<seed> "
         f"{' '.join(ours['overrides'])} stop.threshold={report['threshold']} epochs={ours['epochs']}`, "
         "the task's protocol otherwise; solved at the first epoch whose test success reaches the threshold "
@@ -453,7 +469,7 @@ def main() -> None:
     peer_budget = {"budget": args.budget, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes}
     ours_extra: list[str] = []
     if args.smoke:
-        peer_budget = SMOKE_PEER
+        peer_budget = {**SMOKE_PEER, "budget": f"T + {SMOKE_PEER_STEPS}", "learning_starts": "T + 1"}
         ours_extra = SMOKE_OURS
         args.epochs = 1
     ours = [*args.ours, *ours_extra]
@@ -464,7 +480,8 @@ def main() -> None:
             jobs.append(
                 ("ours", {"task": task, "seed": seed, "threshold": args.threshold, "epochs": args.epochs, "ours": ours})
             )
-            jobs.append(("peer", {"task": task, "seed": seed, "threshold": args.threshold, **peer_budget}))
+            per_task = smoke_budget(task) if args.smoke else {}
+            jobs.append(("peer", {"task": task, "seed": seed, "threshold": args.threshold, **peer_budget, **per_task}))
     settings = {"threshold": args.threshold, "peer": peer_budget, "ours": {"epochs": args.epochs, "overrides": ours}}
     out.parent.mkdir(parents=True, exist_ok=True)
     finished_log = out.with_suffix(".runs.jsonl")
