@@ -395,6 +395,20 @@ def _iqr(stat: dict) -> str:
     return f"{_number(stat['median'])} [{_number(stat['q1'])}, {_number(stat['q3'])}]"
 
 
+def _provenance(report: dict) -> str:
+    """Which runs this invocation made, and how loaded the machine was at the runs' ends."""
+    runs, fresh = report["runs"], report["ran_now"]
+    text = f"This invocation ran {fresh} of the {len(runs)} runs, {report['parallel']} at once"
+    if fresh < len(runs):
+        text += "; the others were read from the runs log, where earlier invocations with the same settings left them"
+    loads = [r["load_average"] for r in runs if "load_average" in r]
+    if loads:
+        text += f". Load average (1 min) at a run's end: {min(loads):.2f} to {max(loads):.2f}"
+        if len(loads) < len(runs):
+            text += f" ({len(loads)} of {len(runs)} runs recorded it)"
+    return text + "."
+
+
 def page(report: dict, command: str) -> str:
     """The report as a results page: how it was made, then time to solve side by side."""
     peer, ours = report["peer"], report["ours"]
@@ -417,8 +431,7 @@ def page(report: dict, command: str) -> str:
         "the task's protocol otherwise; solved at the first epoch whose test success reaches the threshold "
         "(`stop.patience` epochs in a row).",
         f"- Seeds {', '.join(map(str, report['seeds']))}; solved means test success >= {report['threshold']}. "
-        f"{report['parallel']} run(s) at once on {report['cpu_count']} CPUs ({report['platform']}); load average "
-        f"{report['load_average_before'][0]:.2f} before, {report['load_average_after'][0]:.2f} after.",
+        f"{report['cpu_count']} CPUs ({report['platform']}). {_provenance(report)}",
         f"- Runs made at commit {', '.join(commits)}; page written "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
@@ -498,6 +511,7 @@ def main() -> None:
         for start in range(0, len(todo), args.parallel):
             for record in pool.map(run_job, todo[start : start + args.parallel]):
                 record["commit"] = commit
+                record["load_average"] = os.getloadavg()[0]  # what else ran beside it, at its end
                 append_finished(finished_log, settings, record)
                 finished[(record["side"], record["task"], record["seed"])] = record
                 print(run_line(record), flush=True)
@@ -525,6 +539,7 @@ def main() -> None:
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
         "parallel": args.parallel,
+        "ran_now": len(todo),
         "summary": summaries,
         "runs": records,
     }

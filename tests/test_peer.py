@@ -148,6 +148,7 @@ def test_page_sets_both_sides_and_their_ratio_side_by_side():
         },
         "ours": {"epochs": 75, "overrides": ["agent=her_fast"]},
         "parallel": 1,
+        "ran_now": 2,
         "cpu_count": 2,
         "platform": "Linux",
         "load_average_before": [1.0],
