@@ -282,9 +282,13 @@ def ours_run(task: str, seed: int, threshold: float, epochs: int, ours: list[str
                 raise RuntimeError(f"the app failed ({proc.returncode}): {proc.stderr.strip()[-1500:]}")
             record.update(read_result(json.loads((run_dir / "result.json").read_text())))
         except (RuntimeError, KeyError, OSError) as error:
-            record["error"] = str(error)
-            record["solved"] = {"threshold": threshold, "epoch": None, **dict.fromkeys(METRICS)}
+            record.update(failed(threshold, str(error)))
     return record
+
+
+def failed(threshold: float, error: str) -> dict:
+    """What a run that failed records: its error, and never solved."""
+    return {"error": error, "solved": {"threshold": threshold, "epoch": None, **dict.fromkeys(METRICS)}}
 
 
 def summarize(records: list[dict]) -> dict:
@@ -303,11 +307,13 @@ def summarize(records: list[dict]) -> dict:
     return summary
 
 
-def cell(stat: dict) -> str:
-    def number(v: float | None) -> str:
-        return "-" if v is None else f"{v:.0f}" if v >= 100 else f"{v:.1f}"
+def _number(v: float | None) -> str:
+    return "-" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.1f}"
 
-    return f"{number(stat['median'])} [{number(stat['q1'])}, {number(stat['q3'])}]"
+
+def cell(stat: dict) -> str:
+    """A median [q1, q3] stat as text, '-' where unsolved."""
+    return f"{_number(stat['median'])} [{_number(stat['q1'])}, {_number(stat['q3'])}]"
 
 
 def table(summaries: dict[str, dict[str, dict]]) -> str:
@@ -343,13 +349,8 @@ def run_job(job: tuple[str, dict]) -> dict:
     try:
         return peer_run(**kwargs)
     except Exception as error:  # one failed run is reported with the others, not the end of them all
-        return {
-            "side": "peer",
-            "task": kwargs["task"],
-            "seed": kwargs["seed"],
-            "error": f"{type(error).__name__}: {error}",
-            "solved": {"threshold": kwargs["threshold"], **dict.fromkeys(METRICS)},
-        }
+        record = {"side": "peer", "task": kwargs["task"], "seed": kwargs["seed"]}
+        return record | failed(kwargs["threshold"], f"{type(error).__name__}: {error}")
 
 
 def load_finished(path: Path, settings: dict) -> list[dict]:
@@ -383,16 +384,8 @@ def append_finished(path: Path, settings: dict, record: dict) -> None:
         log.write(json.dumps(record) + "\n")
 
 
-def _number(v: float | None) -> str:
-    return "-" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.1f}"
-
-
 def _count(v: int | str) -> str:
     return f"{v:,}" if isinstance(v, int) else v
-
-
-def _iqr(stat: dict) -> str:
-    return f"{_number(stat['median'])} [{_number(stat['q1'])}, {_number(stat['q3'])}]"
 
 
 def _provenance(report: dict) -> str:
@@ -450,9 +443,9 @@ def page(report: dict, command: str) -> str:
         pw, ow = p["wall_s"]["median"], o["wall_s"]["median"]
         ratio = f"{pw / ow:.1f}x" if pw and ow else "-"
         lines.append(
-            f"| {task} | {p['solved']} / {p['runs']} | {o['solved']} / {o['runs']} | {_iqr(p['wall_s'])} "
-            f"| {_iqr(o['wall_s'])} | {ratio} | {_iqr(p['updates'])} | {_iqr(o['updates'])} "
-            f"| {_iqr(p['env_steps'])} | {_iqr(o['env_steps'])} |"
+            f"| {task} | {p['solved']} / {p['runs']} | {o['solved']} / {o['runs']} | {cell(p['wall_s'])} "
+            f"| {cell(o['wall_s'])} | {ratio} | {cell(p['updates'])} | {cell(o['updates'])} "
+            f"| {cell(p['env_steps'])} | {cell(o['env_steps'])} |"
         )
     lines += ["", "## Runs", "", "```", *(run_line(r) for r in report["runs"]), "```", ""]
     return "\n".join(lines)
