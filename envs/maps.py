@@ -64,11 +64,11 @@ def _room_axes(layout: str, resolution: float, size: np.ndarray, origin: np.ndar
         # np.arange: the last point lies one voxel further from the origin than the first.
         return [
             o + np.arange(np.floor(-s / 2) - resolution, np.ceil(s / 2) + 2 * resolution, resolution)
-            for s, o in zip(size, origin)
+            for s, o in zip(size, origin, strict=True)
         ]
     low = np.floor((origin - size / 2) / resolution).astype(np.int64) - 1
     high = np.ceil((origin + size / 2) / resolution).astype(np.int64)  # index of the outer layer
-    return [(np.arange(lo, hi + 1) + 0.5) * resolution for lo, hi in zip(low, high)]
+    return [(np.arange(lo, hi + 1) + 0.5) * resolution for lo, hi in zip(low, high, strict=True)]
 
 
 def _room_wall_points(axes: list[np.ndarray]) -> np.ndarray:
@@ -94,7 +94,7 @@ def _cached_room(
     tree.insertPointCloud(points, origin_a, lazy_eval=wall_range is not None)
     if wall_range is not None:
         low, high = np.array(wall_range)
-        axes = [np.arange(lo, hi, resolution) for lo, hi in zip(low, high)]
+        axes = [np.arange(lo, hi, resolution) for lo, hi in zip(low, high, strict=True)]
         points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         for point in points:
             tree.updateNode(point, True, True)  # lazy: inner nodes are updated once below
@@ -220,7 +220,7 @@ def _points_args(
             "null takes the file's own origin, or (0, 0, 0)"
         )
     canonical = [None if o is None else _vector3(o, "map.origins").tolist() for o in origins]
-    for cloud, origin in zip(clouds, canonical):
+    for cloud, origin in zip(clouds, canonical, strict=True):
         if origin is not None and isinstance(cloud, str) and cloud.lower().endswith(".graph"):
             raise ValueError(
                 f"map.origins: {cloud!r} is a scan graph whose scans carry their own origins; give null for it"
@@ -273,7 +273,7 @@ def tree_from_point_clouds(
     Builds every time; ``resolve_map`` caches the trees it builds, in memory and on disk."""
     clouds, origins, resolution, max_range = _points_args(clouds, origins, resolution, max_range)
     tree = octomap.OcTree(resolution)
-    for index, (cloud, origin) in enumerate(zip(clouds, origins)):
+    for index, (cloud, origin) in enumerate(zip(clouds, origins, strict=True)):
         for points, start in _cloud_scans(index, cloud, origin, resolution):
             if len(points):
                 tree.insertPointCloud(points, start, max_range)

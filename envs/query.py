@@ -19,7 +19,7 @@ import numpy as np
 import octomap
 
 from envs.options import BackendName, choice
-from envs.raycast import coord_to_key, dda_next, dda_start, jit, jit_inline, jit_noalloc, segment_cells
+from envs.raycast import coord_to_key, dda_cell, dda_next, dda_start, jit, jit_inline, jit_noalloc, segments_cells
 
 
 class TreeInfo:
@@ -80,19 +80,29 @@ class OctomapBackend(Backend):
 
     def sample(self, positions: np.ndarray, offsets: np.ndarray, layer_of_offset: np.ndarray) -> np.ndarray:
         out = np.empty((len(positions), len(offsets)), dtype=np.float32)
-        for j, (offset, layer) in enumerate(zip(offsets, layer_of_offset)):
+        for j, (offset, layer) in enumerate(zip(offsets, layer_of_offset, strict=True)):
             out[:, j] = self.logodds(positions + offset, self.depths[layer])
         return out
 
     def blocked(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         info, depth = self.info, self.depths[0]
-        out = np.empty(len(starts), dtype=bool)
-        for i, (start, end) in enumerate(zip(starts, ends)):
-            cells = segment_cells(start, end, info.inv_res, info.max_val, info.tree_depth - depth)
-            values = self.logodds(info.cell_centres(cells, depth), depth)
-            # NaN compares False, so "not free" covers unknown too; no cells = outside keys.
-            out[i] = len(cells) == 0 or not (values < info.occ_thres_log).all()
-        return out
+        starts, ends = np.ascontiguousarray(starts, dtype=np.float64), np.ascontiguousarray(ends, dtype=np.float64)
+        cells, counts = segments_cells(starts, ends, info.inv_res, info.max_val, info.tree_depth - depth)
+        return _any_not_free(self.logodds(info.cell_centres(cells, depth), depth), counts, info.occ_thres_log)
+
+
+@jit
+def _any_not_free(values: np.ndarray, counts: np.ndarray, occ_thres: float) -> np.ndarray:
+    """Per segment, whether one of its ``counts[i]`` cells' log-odds (one after another in
+    ``values``) is occupied or unknown; a segment without cells has an end outside the keys."""
+    out = np.empty(counts.shape[0], dtype=np.bool_)
+    first = 0
+    for i in range(counts.shape[0]):
+        out[i] = counts[i] == 0
+        for j in range(first, first + counts[i]):
+            out[i] |= not values[j] < occ_thres  # NaN compares False: unknown is not free
+        first += counts[i]
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -230,6 +240,24 @@ def _sample_kernel(positions, offsets, layer_of_offset, inv_res, max_val, table,
 
 
 @jit_inline
+def _cell_blocked(
+    cx: int,
+    cy: int,
+    cz: int,
+    tshift: int,
+    occ_thres: float,
+    table: np.ndarray,
+    coarse_val: np.ndarray,
+    coarse_brick: np.ndarray,
+    bricks: np.ndarray,
+) -> bool:
+    """Is the layer-0 cell (cx, cy, cz) (keys at its depth) occupied or unknown."""
+    # Any finest key inside the cell reads the same node at this depth.
+    value = _lookup(cx << tshift, cy << tshift, cz << tshift, 0, table, coarse_val, coarse_brick, bricks)
+    return not value < occ_thres  # occupied, or NaN (unknown)
+
+
+@jit_inline
 def segment_blocked(
     start: np.ndarray,
     end: np.ndarray,
@@ -244,25 +272,38 @@ def segment_blocked(
     scratch: np.ndarray,
 ) -> bool:
     """Does the segment touch a voxel of layer 0 that is occupied or unknown (``scratch``: (5, 3) float64)."""
-    count = dda_start(start, end, inv_res, max_val, tshift, scratch)
-    if count == 0:  # an end outside the key range
+    if dda_start(start, end, inv_res, max_val, tshift, scratch) == 0:  # an end outside the key range
         return True
-    for step in range(count):
-        if step:
-            dda_next(scratch)
-        # Any finest key inside the cell reads the same node at this depth.
-        value = _lookup(
-            int(scratch[0, 0]) << tshift,
-            int(scratch[0, 1]) << tshift,
-            int(scratch[0, 2]) << tshift,
-            0,
-            table,
-            coarse_val,
-            coarse_brick,
-            bricks,
-        )
-        if not value < occ_thres:  # occupied, or NaN (unknown)
-            return True
+    mask = 1  # the first cell: as one just entered through a face
+    while mask:
+        if mask & (mask - 1) == 0:  # through a face: the one cell beyond
+            if _cell_blocked(
+                int(scratch[0, 0]),
+                int(scratch[0, 1]),
+                int(scratch[0, 2]),
+                tshift,
+                occ_thres,
+                table,
+                coarse_val,
+                coarse_brick,
+                bricks,
+            ):
+                return True
+        else:  # through an edge or a corner: every cell around it but the one left
+            for crossed in range(1, 8):
+                if crossed & mask == crossed and _cell_blocked(
+                    dda_cell(scratch, mask, crossed, 0),
+                    dda_cell(scratch, mask, crossed, 1),
+                    dda_cell(scratch, mask, crossed, 2),
+                    tshift,
+                    occ_thres,
+                    table,
+                    coarse_val,
+                    coarse_brick,
+                    bricks,
+                ):
+                    return True
+        mask = dda_next(scratch)
     return False
 
 
@@ -435,7 +476,7 @@ class TreeNodes:
     def cells(self, depths: Sequence[int]) -> tuple[int, int]:
         """Cells (coarse, bricks) of the grids at ``depths`` = c_0..c_m."""
         coarse = int(np.prod(self.extent(depths[-1], depths[0])[1]))
-        coarse += sum(int(self.inner[a]) << (3 * (b - a)) for a, b in zip(depths[:-2], depths[1:-1]))
+        coarse += sum(int(self.inner[a]) << (3 * (b - a)) for a, b in zip(depths[:-2], depths[1:-1], strict=True))
         return coarse, int(self.inner[depths[-2]]) << (3 * (depths[-1] - depths[-2]))
 
     def layout(self, depth: int) -> tuple[int, ...]:
@@ -503,7 +544,7 @@ class CompiledBackend(Backend):
         self.layers = [_compiled_layer(info.tree, d) for d in self.depths]
         table = np.zeros((len(self.layers), _TABLE_COLUMNS), dtype=np.int64)
         coarse_off = brick_off = 0
-        for row, layer in zip(table, self.layers):
+        for row, layer in zip(table, self.layers, strict=True):
             row[_LO : _LO + 3], row[_SHAPE : _SHAPE + 3] = layer.lo, layer.shape
             row[_COARSE_OFF], row[_BRICK_OFF] = coarse_off, brick_off
             row[_TSHIFT] = info.tree_depth - layer.depth

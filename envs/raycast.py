@@ -3,6 +3,13 @@
 Both query backends walk segments with these functions, so "which voxels does a move
 touch" has one implementation; the backends differ only in how they read a voxel.
 
+A voxel holds the points of its half-open key range (a point on a face belongs to the voxel
+on its + side, as OctoMap's keys have it). Where the segment goes from one voxel to the
+next through an edge or a corner rather than a face, it touches every voxel around that
+edge or corner, not only the one the DDA's tie-break would pick; and the walk always runs
+from the same end. So the cells a segment touches do not depend on its direction, and a
+move through the edge or corner of an occupied voxel collides.
+
 Coordinates become keys exactly as OctoMap's ``coordToKeyChecked`` does:
 ``floor(coord * (1 / resolution)) + max_val`` at the finest depth, then shifted right by
 ``tree_depth - depth`` for a coarser depth.
@@ -35,35 +42,52 @@ def coord_to_key(coord: float, inv_res: float, max_val: int) -> int:
     return int(scaled) + max_val
 
 
+# Two crossings closer than this (in voxel edges, along the segment) are one: the segment
+# passes through the edge or corner they share. Voxel centres plus or minus a voxel edge
+# miss the boundaries by ~1e-12 of a voxel in floating point; a segment in general
+# position comes this close to an edge once in ~1e9 crossings.
+TIE = 1e-9
+
+
 @jit_inline
 def dda_start(start: np.ndarray, end: np.ndarray, inv_res: float, max_val: int, shift: int, state: np.ndarray) -> int:
-    """Set up the walk from ``start`` to ``end`` in voxels of edge ``2**shift`` keys.
+    """Set up the walk of the segment between ``start`` and ``end`` in voxels of edge ``2**shift`` keys.
 
     ``state`` is a (5, 3) float64 scratch array: current cell, end cell, step, next
-    crossing parameter and crossing interval per axis. Returns the number of cells the
-    walk visits (1 + the L1 distance between the end cells), or 0 if an end lies outside
-    the key range.
+    crossing parameter and crossing interval per axis. The walk always runs from the
+    lexicographically smaller end, so that a segment visits the same cells whichever way
+    round it is given, to the last bit of floating point. Returns 1 + the number of voxel
+    boundaries the walk crosses (the L1 distance between the end cells), or 0 if an end
+    lies outside the key range.
     """
+    flip = False
+    for axis in range(3):
+        if start[axis] != end[axis]:
+            flip = end[axis] < start[axis]
+            break
     count = 1
     scale = 1.0 / (1 << shift)
     for axis in range(3):
-        k0 = coord_to_key(start[axis], inv_res, max_val)
-        k1 = coord_to_key(end[axis], inv_res, max_val)
+        a, b = (end[axis], start[axis]) if flip else (start[axis], end[axis])
+        k0 = coord_to_key(a, inv_res, max_val)
+        k1 = coord_to_key(b, inv_res, max_val)
         if k0 < 0 or k1 < 0:
             return 0
         c0, c1 = k0 >> shift, k1 >> shift
-        # Continuous position in cell units; floor of it is c0/c1 (same arithmetic).
-        g0 = (start[axis] * inv_res + max_val) * scale
-        g1 = (end[axis] * inv_res + max_val) * scale
+        # Continuous position in cell units; floor of it is c0/c1 but for rounding.
+        g0 = (a * inv_res + max_val) * scale
+        g1 = (b * inv_res + max_val) * scale
         state[0, axis], state[1, axis] = c0, c1
-        if c1 > c0:
-            state[2, axis] = 1.0
-            state[3, axis] = (c0 + 1 - g0) / (g1 - g0)
-            state[4, axis] = 1.0 / (g1 - g0)
-        elif c1 < c0:
-            state[2, axis] = -1.0
-            state[3, axis] = (g0 - c0) / (g0 - g1)
-            state[4, axis] = 1.0 / (g0 - g1)
+        if c1 != c0:
+            state[2, axis] = 1.0 if c1 > c0 else -1.0
+            if g1 != g0:
+                t = ((c0 + 1 if c1 > c0 else c0) - g0) / (g1 - g0)
+                # Rounding can put g0 a hair past the boundary.
+                state[3, axis] = min(max(t, 0.0), 1.0)
+                state[4, axis] = 1.0 / abs(g1 - g0)
+            else:  # ends a hair either side of a boundary, the same after rounding: cross it at once
+                state[3, axis] = 0.0
+                state[4, axis] = np.inf
         else:
             state[2, axis] = 0.0
             state[3, axis] = np.inf
@@ -73,25 +97,74 @@ def dda_start(start: np.ndarray, end: np.ndarray, inv_res: float, max_val: int, 
 
 
 @jit_inline
-def dda_next(state: np.ndarray) -> None:
-    """Advance to the next cell: cross the nearest boundary on an axis not yet at its end."""
+def dda_next(state: np.ndarray) -> int:
+    """Cross the nearest boundary, and with it every other one the segment meets at the same point.
+
+    Returns a bit mask of the axes crossed (0 once the end cell is reached): one bit for a
+    face, two for an edge, three for a corner. ``state[0]`` is then the cell beyond; the
+    other cells around an edge or corner are ``dda_cell``'s.
+    """
     best, best_t = -1, np.inf
     for axis in range(3):
         if state[0, axis] != state[1, axis] and (best < 0 or state[3, axis] < best_t):
             best, best_t = axis, state[3, axis]
-    state[0, best] += state[2, best]
-    state[3, best] += state[4, best]
+    if best < 0:
+        return 0
+    mask, dt = 0, state[4, best]
+    for axis in range(3):
+        # Crossings within TIE voxels of each other (along the segment) meet at one edge or corner.
+        if state[0, axis] != state[1, axis] and state[3, axis] - best_t <= TIE * (state[4, axis] + dt):
+            mask |= 1 << axis
+            state[0, axis] += state[2, axis]
+            state[3, axis] += state[4, axis]
+    return mask
+
+
+@jit_inline
+def dda_cell(state: np.ndarray, mask: int, crossed: int, axis: int) -> int:
+    """Key on ``axis`` of the cell around the edge or corner just crossed (``mask`` from ``dda_next``)
+    that lies beyond the boundaries of the axes in ``crossed`` (a non-empty subset of ``mask``) only."""
+    cell = state[0, axis]
+    if (mask >> axis) & 1 and not (crossed >> axis) & 1:
+        cell -= state[2, axis]
+    return int(cell)
 
 
 @jit
 def segment_cells(start: np.ndarray, end: np.ndarray, inv_res: float, max_val: int, shift: int) -> np.ndarray:
-    """All cells (keys at the coarser depth, (n, 3) int64) that the segment touches, in order."""
+    """Every cell (keys at the coarser depth, (n, 3) int64) that the segment touches, from its lexicographically
+    smaller end; where it passes through an edge or corner, every cell around it."""
     state = np.empty((5, 3))
     count = dda_start(start, end, inv_res, max_val, shift, state)
-    cells = np.empty((count, 3), dtype=np.int64)
-    for i in range(count):
-        if i:
-            dda_next(state)
-        for axis in range(3):
-            cells[i, axis] = int(state[0, axis])
-    return cells
+    # Crossing k boundaries at once visits 2**k - 1 <= 3 * k new cells.
+    cells = np.empty((max(3 * count - 2, 0), 3), dtype=np.int64)
+    n, mask = 0, 1 if count else 0  # the first cell: as one just entered through a face
+    while mask:
+        for crossed in range(1, 8):
+            if crossed & mask == crossed:
+                for axis in range(3):
+                    cells[n, axis] = dda_cell(state, mask, crossed, axis)
+                n += 1
+        mask = dda_next(state)
+    return cells[:n]
+
+
+@jit
+def segments_cells(
+    starts: np.ndarray, ends: np.ndarray, inv_res: float, max_val: int, shift: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``segment_cells`` of segments i = 0..n-1 in one call: their cells one after another, and
+    how many each has (0: an end outside the key range)."""
+    state = np.empty((5, 3))
+    bound = 0
+    for i in range(starts.shape[0]):
+        bound += max(3 * dda_start(starts[i], ends[i], inv_res, max_val, shift, state) - 2, 0)
+    cells = np.empty((bound, 3), dtype=np.int64)
+    counts = np.zeros(starts.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(starts.shape[0]):
+        these = segment_cells(starts[i], ends[i], inv_res, max_val, shift)
+        cells[n : n + these.shape[0]] = these
+        counts[i] = these.shape[0]
+        n += these.shape[0]
+    return cells[:n], counts

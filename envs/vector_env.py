@@ -97,7 +97,7 @@ class OctreeVectorEnv(VectorEnv):
 
     @staticmethod
     def _as_dict(obs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
-        return dict(zip(("observation", "achieved_goal", "desired_goal"), obs))
+        return dict(zip(("observation", "achieved_goal", "desired_goal"), obs, strict=True))
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         n = self.num_envs

@@ -92,6 +92,6 @@ class OctreeWorld:
                 f"more than the {MAX_LISTED_CELLS:,} listed at once: use a smaller range or a coarser "
                 "depth"
             )
-        axes = [np.arange(a, b + 1) for a, b in zip(first, last)]
+        axes = [np.arange(a, b + 1) for a, b in zip(first, last, strict=True)]
         cells = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         return info.cell_centres(cells, self.depth)

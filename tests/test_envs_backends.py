@@ -126,8 +126,8 @@ def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame):
             if terminated or truncated:
                 trace.append(env.reset()[0])
         runs.append(trace)
-    for a, b in zip(*runs):
-        for x, y in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
+    for a, b in zip(*runs, strict=True):
+        for x, y in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,), strict=True):
             if isinstance(x, dict):
                 assert x.keys() == y.keys()
                 for key in x:

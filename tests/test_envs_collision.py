@@ -41,7 +41,7 @@ def test_segment_test_agrees_with_dense_sampling(backend):
     ends = starts + rng.uniform(-1.5, 1.5, starts.shape)
     collides = world.collides(starts, ends)
     t = np.linspace(0, 1, 400)
-    for start, end, hit in zip(starts, ends, collides):
+    for start, end, hit in zip(starts, ends, collides, strict=True):
         free = world.is_free(start + t[:, None] * (end - start))
         if not free.all():
             assert hit
