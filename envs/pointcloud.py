@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".xyz", ".txt", ".graph")
+_TEXT_SUFFIXES = (".xyz", ".txt")  # a table of points, empty when it holds none
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,10 @@ def read_scans(path: str | os.PathLike) -> list[Scan]:
     """The scans of a point-cloud file: one, or one per node of a ``.graph``."""
     path = check_cloud_file(path)
     suffix = os.path.splitext(path)[1].lower()
+    if suffix not in _TEXT_SUFFIXES and os.path.getsize(path) == 0:
+        # Every binary or headed format needs a header: an empty file is a broken download or
+        # copy, not a cloud with no points (an empty text file is that: the caller says so).
+        raise ValueError(f"point cloud file {path!r} is corrupt or not a {suffix} file (it is empty: 0 bytes)")
     try:
         return _READERS[suffix](path)
     except _CloudError as error:
@@ -79,12 +84,29 @@ def _require_xyz(names: tuple[str, ...]) -> None:
         raise _CloudError(f"has no {', '.join(missing)} field (fields: {', '.join(names)})")
 
 
+def _require_ply_header(path: str) -> None:
+    """Fail unless the file holds a whole PLY header: meshio reads a header cut short (a
+    truncated file) in an endless loop, waiting for a line that never comes."""
+    marker, tail = b"end_header", b""
+    with open(path, "rb") as f:
+        if f.read(3) != b"ply":
+            raise _CloudError("is corrupt or not a .ply file (it does not start with 'ply')")
+        while chunk := f.read(65536):
+            if marker in tail + chunk:
+                return
+            tail = chunk[-len(marker) :]
+    raise _CloudError("is truncated or not a .ply file (its header has no end_header line)")
+
+
 # Each library is imported when a file of its kind is read, so that ``import envs`` stays
 # quick for the many runs that read none (pypcd4 alone brings pydantic).
 def _read_ply(path: str) -> list[Scan]:
-    import meshio
+    import meshio.ply
 
-    points = np.asarray(meshio.read(path, file_format="ply").points, dtype=np.float64)
+    _require_ply_header(path)
+    # The format's own reader: meshio.read prints a ReadError and calls sys.exit(1) instead
+    # of raising it (meshio 5.3), so a file whose header is not a PLY's would end the process.
+    points = np.asarray(meshio.ply.read(path).points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise _CloudError(f"has no x, y, z vertices (points of shape {points.shape})")
     return [Scan(points, None)]

@@ -10,12 +10,20 @@ the run there, and then :meth:`PreemptionGuard.end_preempted` hands over to the 
 was installed before ours (submitit's requeues the job), or exits with
 :data:`REQUEUE_EXIT_CODE`, which a launcher or batch script reads as "requeue me".
 
+A process that starts runs (the ``hydra/launcher=mpi`` sweep, the front of a multi-rank job)
+starts each with :func:`die_with_parent`: if it is killed outright (SIGKILL, the OOM killer),
+Linux sends its children a preemption signal, so that they checkpoint and end rather than
+train on as orphans that nobody waits for.
+
 Torch-free: the front process of a multi-rank job (``octosweep.mpi_run``) uses it too.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
+import sys
 import threading
 from types import FrameType
 from typing import Any, Callable, NoReturn
@@ -76,3 +84,41 @@ class PreemptionGuard:
         if signum is not None and callable(previous):
             previous(signum, None)
         raise SystemExit(REQUEUE_EXIT_CODE)
+
+
+# prctl(2): the signal this process gets when the thread that started it ends.
+_PR_SET_PDEATHSIG = 1
+
+
+def _prctl() -> Callable[..., int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):  # a libc without prctl
+        return None
+
+
+def die_with_parent(signum: int = signal.SIGTERM, then: Callable[[], None] | None = None) -> Callable[[], None] | None:
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when its
+    parent dies (Linux's parent-death signal, kept through ``exec``), then runs ``then``.
+    Elsewhere just ``then``.
+
+    The parent-death signal comes when the *thread* that started the child ends, not only
+    the process: start the child from a thread that waits for it (or from the main thread).
+    The function only calls what it was handed here, in the child between ``fork`` and
+    ``exec``: nothing there takes a lock that another thread of the parent might hold.
+    """
+    prctl = _prctl()
+    if prctl is None:
+        return then
+    parent = os.getpid()
+
+    def preexec() -> None:
+        prctl(_PR_SET_PDEATHSIG, signum, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before the call: no signal will come
+            os._exit(128 + signum)
+        if then is not None:
+            then()
+
+    return preexec

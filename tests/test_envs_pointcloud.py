@@ -4,6 +4,7 @@ cache, the one-line errors, and training on a scan from the command line."""
 from __future__ import annotations
 
 import json
+import re
 import struct
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import meshio
 import numpy as np
 import octomap
 import pytest
-from conftest import TINY, run_job
+from conftest import TINY, run_command, run_job
 from pypcd4 import Encoding, PointCloud
 
 import envs
@@ -206,6 +207,9 @@ def _errors(tmp_path):
     """(map description, what the error names) for each mistake a user can make."""
     (tmp_path / "empty.xyz").write_text("# no points\n")
     (tmp_path / "broken.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n1\n")
+    (tmp_path / "zero.ply").write_bytes(b"")
+    (tmp_path / "other.ply").write_bytes(b"solid cube\n")  # an STL renamed: meshio would exit the process
+    (tmp_path / "header_cut.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vert")  # meshio would loop forever
     (tmp_path / "nan.xyz").write_text("1 2 3\nnan 0 0\n")
     (tmp_path / "short.graph").write_bytes(struct.pack("<II", 1, 5))
     np.savetxt(tmp_path / "ok.xyz", _wall())
@@ -221,6 +225,9 @@ def _errors(tmp_path):
         ({"clouds": [str(tmp_path / "missing.pcd")]}, r"^map\.clouds: .* does not exist"),
         ({"clouds": [str(tmp_path / "empty.xyz")]}, r"^map\.clouds: .* is empty"),
         ({"clouds": [str(tmp_path / "broken.ply")]}, r"^map\.clouds: .* is corrupt or not a \.ply file"),
+        ({"clouds": [str(tmp_path / "zero.ply")]}, r"^map\.clouds: .* is corrupt or not a \.ply file \(it is empty"),
+        ({"clouds": [str(tmp_path / "other.ply")]}, r"^map\.clouds: .* is corrupt or not a \.ply file \(it does not"),
+        ({"clouds": [str(tmp_path / "header_cut.ply")]}, r"^map\.clouds: .* is truncated or not a \.ply file"),
         ({"clouds": [str(tmp_path / "short.graph")]}, r"^map\.clouds: .* truncated"),
         ({"clouds": [str(tmp_path / "nan.xyz")]}, r"^map\.clouds: .* non-finite"),
         ({"clouds": [_wall() + 1e6]}, r"^map\.clouds: .* beyond the \+-3276\.8 m"),
@@ -266,3 +273,26 @@ def test_train_on_a_ply_from_the_command_line(tmp_path, cache):
     )
     assert json.loads((run_dir / "result.json").read_text())["status"] == "complete"
     assert len(list(cache[0].glob("*.ot"))) == 1 and len(cache[1]) == 1
+
+
+@pytest.mark.parametrize("suffix", envs.pointcloud.CLOUD_SUFFIXES)
+def test_an_empty_file_of_each_format_is_one_line_naming_it(tmp_path, cache, suffix):
+    path = tmp_path / f"zero{suffix}"
+    path.write_bytes(b"")
+    # A text table with no rows is a cloud with no points; every other format needs a header.
+    said = "is empty" if suffix in (".xyz", ".txt") else f"is corrupt or not a {suffix} file (it is empty: 0 bytes)"
+    with pytest.raises(ValueError, match=rf"^map\.clouds: .*{re.escape(repr(str(path)))} {re.escape(said)}$") as error:
+        envs.resolve_map(str(path))
+    assert "\n" not in str(error.value)
+
+
+def test_an_empty_ply_on_the_command_line_is_one_line(tmp_path, cache, capsys):
+    path = tmp_path / "scan.ply"
+    path.write_bytes(b"")
+    code, err = run_command(
+        capsys, *TINY, "task=map", f"task.kwargs.map={path}", "epochs=1", f"hydra.run.dir={tmp_path / 'run'}"
+    )
+    assert code == 2, err
+    assert err.strip().splitlines() == [
+        f"octosweep: error: map.clouds: point cloud file '{path}' is corrupt or not a .ply file (it is empty: 0 bytes)"
+    ]

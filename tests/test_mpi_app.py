@@ -39,6 +39,25 @@ def test_single_run_on_two_ranks(tmp_path: Path) -> None:
     assert "rank 1 failed" not in proc.stderr
 
 
+def test_a_bad_checkpoint_on_two_ranks_is_one_line_naming_it(tmp_path: Path) -> None:
+    """As on one rank (tests/test_checkpoint.py): the rank that reads the bad file reports it
+    in the app's one line, which the front reports as its own, not as a RuntimeError."""
+    run_dir = tmp_path / "run"
+    run = ("mpi.ranks=2", *TINY, "protocol.n_cycles=1", "epochs=1", "evaluate=false", f"hydra.run.dir={run_dir}")
+    run_app(*run)
+    (run_dir / "result.json").unlink()  # as if killed after its last checkpoint: a start resumes it
+    (rank1,) = (run_dir / "checkpoints").glob("rank1.*.pt")
+    for bad in (rank1, run_dir / "checkpoints" / "last.pt"):  # read by rank 1 alone; by rank 0 first
+        whole = bad.read_bytes()
+        bad.write_bytes(whole[: len(whole) // 2])
+        proc = run_app(*run, check=False)
+        assert proc.returncode == 2, proc.stderr
+        (line,) = proc.stderr.strip().splitlines()  # the ranks' own lines and MPICH's abort notices held back
+        # Both ranks read last.pt (rank 1 for its point only), and either may be the first to tell.
+        assert line.startswith(f"octosweep: error: {bad}: "), line
+        bad.write_bytes(whole)
+
+
 def test_multirun_through_the_mpi_launcher_on_two_ranks(tmp_path: Path) -> None:
     sweep_dir = tmp_path / "sweep"
     run_app(

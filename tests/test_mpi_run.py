@@ -20,6 +20,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from mpi_workers.launch import ROOT, TIMEOUT_S, child_env
 
 from octosweep.jobs import RETURN_FILE, child_overrides, is_parent_only
+from octosweep.mpi_run import APP_ERROR_PREFIX, MPI_ABORT_PREFIX, HeldLines
 
 TOY_APP = ROOT / "tests" / "mpi_workers" / "toy_app.py"
 
@@ -57,6 +58,25 @@ def test_a_killed_rank_ends_the_job(tmp_path: Path) -> None:
     proc = toy("mpi.ranks=2", "kill_rank=0", f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
     assert proc.returncode != 0
     assert "no rank reported an error" in proc.stderr
+
+
+def test_the_ranks_error_lines_are_held_back_and_the_rest_passes_at_once() -> None:
+    stream = (
+        b"[INFO] - epoch 1\n 10%|#  \r 20%|## \r"  # a progress bar redraws its line
+        b"octosweep: error: /r/checkpoints/last.pt: truncated\n"
+        b"Abort(2) on node 1 (rank 1 in comm 0): application called MPI_Abort(MPI_COMM_WORLD, 2)\n"
+        b"A line that only starts like one\noctosweep: errand\n"
+    )
+    kept = b"[INFO] - epoch 1\n 10%|#  \r 20%|## \rA line that only starts like one\noctosweep: errand\n"
+    held = stream[len(b"[INFO] - epoch 1\n 10%|#  \r 20%|## \r") : stream.index(b"A line")]
+    for size in (1, 7, len(stream)):  # however mpiexec's output is cut into chunks
+        relay = HeldLines((APP_ERROR_PREFIX, MPI_ABORT_PREFIX))
+        assert b"".join(relay.feed(stream[i : i + size]) for i in range(0, len(stream), size)) == kept
+        assert relay.end() == held
+    relay = HeldLines((APP_ERROR_PREFIX,))
+    assert relay.feed(b" 30%|###") == b" 30%|###"  # passed on before its line ends
+    assert relay.feed(b"#\roctosweep: error: cut") == b"#\r"
+    assert relay.end() == b"octosweep: error: cut\n"
 
 
 def test_rank_count_contradicting_mpiexec_is_an_error(tmp_path: Path) -> None:
@@ -141,11 +161,14 @@ def test_a_stopped_sweep_stops_its_jobs_and_starts_no_more(tmp_path: Path) -> No
     deadline = time.monotonic() + TIMEOUT_S
     while not (sweep_dir / "1" / "started").exists() and time.monotonic() < deadline and parent.poll() is None:
         time.sleep(0.1)
+    (sweep_dir / "1" / "started").unlink()
     parent.send_signal(signal.SIGTERM)  # to the sweep alone, as `kill <pid>` or a scheduler sends it
     output = parent.communicate(timeout=TIMEOUT_S)[0].decode()
     assert parent.returncode == 75, output  # the requeue code: the same command resumes
     assert (sweep_dir / "1" / "signalled").exists()  # the running job got the signal
     assert not (sweep_dir / "4").exists()  # and the next one never started
+    # The job exited 75 too, but on the sweep's signal: the sweep is requeued, not the job.
+    assert not (sweep_dir / "1" / "started").exists() and "starting it again" not in output
     assert "stopped by signal 15" in output
 
 
@@ -160,3 +183,5 @@ def test_launcher_settings_are_checked() -> None:
 
     with pytest.raises(ValueError, match="max_parallel"):
         MpiLauncher(max_parallel=0)
+    with pytest.raises(ValueError, match="max_requeues must be at least 0"):
+        MpiLauncher(max_requeues=-1)

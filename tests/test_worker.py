@@ -21,6 +21,7 @@ import yaml
 from optuna.trial import TrialState
 from optuna_toy_app import ROOT, sweep_env, worker_command
 from pg_server import BIN_DIRS, free_port, postgres_server
+from process_tree import children, kill_all, wait_gone
 
 from hydra_plugins.octosweep_optuna_sweeper._impl import counted
 from octosweep.storage import open_storage
@@ -136,6 +137,38 @@ def test_a_killed_workers_trial_is_requeued_and_the_study_ends_at_n_trials(tmp_p
     numbers = [n for n, _ in starts]
     assert len(set(numbers)) == len(numbers) and set(numbers) == {t.number for t in budget} | requeued
     assert killed in requeued and dict(starts)[retry.number] != victim.pid
+
+
+def test_a_killed_worker_takes_the_jobs_it_started_with_it(tmp_path):
+    """With hydra/launcher=mpi a worker's jobs are its child processes: SIGKILLed, it leaves
+    none of them running (Linux's parent-death signal sends each SIGTERM)."""
+    record = tmp_path / "record"
+    (worker,) = start_workers(
+        1,
+        tmp_path / "sweep",
+        "+hydra.sweeper.params.x='interval(0, 1)'",
+        "hydra.sweeper.pruner.name=none",
+        *LONG_GRACE,
+        f"hydra.sweeper.storage=journal:{tmp_path / 'study.log'}",
+        "hydra.sweeper.n_trials=1",
+        "hydra/launcher=mpi",
+        "epochs=3600",  # an hour, unless it is stopped
+        "epoch_s=1",
+        f"record_dir={record}",
+    )
+    job = 0
+    try:
+        deadline = time.monotonic() + 120
+        while not (started := list(record.glob("*-*")) if record.exists() else []):
+            assert worker.poll() is None and time.monotonic() < deadline, "the worker never started a job"
+            time.sleep(0.05)
+        job = int(started[0].name.split("-")[1])
+        assert job in children(worker.pid)  # the job is a process of its own
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+        wait_gone([job], 120)
+    finally:
+        kill_all([worker.pid, job])
 
 
 def test_the_worker_entry_point_explains_itself():

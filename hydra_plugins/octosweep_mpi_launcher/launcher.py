@@ -2,13 +2,19 @@
 
 A child is ``python -m <app> <job overrides> hydra.run.dir=<job dir>``, an ordinary single
 run of the app; when its ``mpi.ranks`` is above 1 the app spreads it over MPI ranks itself
-(``octosweep.mpi_run``). The child writes its JobReturn next to its run directory
-(:class:`SaveJobReturn`), so return values and exceptions, ``optuna.TrialPruned`` included,
-reach the sweeper unchanged. A failed job is a FAILED JobReturn; the other jobs go on.
+(``octosweep.mpi_run``; see docs/mpi.md). The child writes its JobReturn next to its run
+directory (:class:`SaveJobReturn`), so return values and exceptions, ``optuna.TrialPruned``
+included, reach the sweeper unchanged. A failed job is a FAILED JobReturn; the other jobs go
+on. A child that leaves none fails with one line: its exit code and its output's last line.
 
 A preemption signal to the sweep (SIGTERM, SIGUSR1, SIGUSR2: ``kill``, a scheduler) is passed
 on to the jobs running then, which checkpoint and end as a preempted run does; no job starts
 after it, and the sweep exits with the requeue code (75). The same command resumes it.
+
+A job that exits with the requeue code while the sweep was not signalled (it alone was
+preempted) is started again, and resumes from its checkpoint, up to ``max_requeues`` times;
+then it is a FAILED job. A sweep that is killed outright takes its jobs with it: each child
+gets SIGTERM when the sweep dies (Linux's parent-death signal), checkpoints and ends.
 """
 
 # No `from __future__ import annotations`: Hydra imports plugin modules outside sys.modules,
@@ -27,6 +33,7 @@ from typing import Any, Optional, Sequence
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import JobReturn, JobStatus, configure_log, filter_overrides, setup_globals
+from hydra.errors import CompactHydraException
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -41,12 +48,11 @@ from octosweep.jobs import (
     child_overrides,
     load_job_return,
 )
-from octosweep.preemption import PreemptionGuard
+from octosweep.preemption import REQUEUE_EXIT_CODE, PreemptionGuard, die_with_parent
 
 log = logging.getLogger(__name__)
 
 OUTPUT_FILE = Path(".launcher") / "output.log"
-ERROR_TAIL_LINES = 20
 
 
 @dataclass
@@ -58,9 +64,17 @@ class MpiLauncherConf:
     ranks: Optional[int] = None
     # The app's module (python -m <app_module>); null: the module or script this multirun runs.
     app_module: Optional[str] = None
+    # Times a job that exits with the requeue code (75: preempted, checkpointed) while the
+    # sweep itself was not signalled is started again; past them it is a failed job.
+    max_requeues: int = 3
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="mpi", node=MpiLauncherConf)
+
+
+class JobFailed(CompactHydraException, RuntimeError):
+    """A job that ended without a result, for the reason the launcher gives in one line (Hydra
+    prints this exception's message alone where it would print a traceback for another)."""
 
 
 @dataclass
@@ -72,28 +86,55 @@ class ChildJob:
     run_dir: Path
     command: list[str]
     ranks: int
+    max_requeues: int = 0
 
     def run(self, children: "Children") -> JobReturn:
-        """Run the child to its end; its JobReturn, or a FAILED one if it left none (or if
-        the sweep was stopped before it started)."""
+        """Run the child to its end, again while it exits preempted on its own (up to
+        ``max_requeues`` times); its JobReturn, or a FAILED one if it left none (or if the
+        sweep was stopped before it started)."""
         failed = JobReturn(overrides=self.overrides, status=JobStatus.FAILED, working_dir=str(self.run_dir))
         if children.stopped:
-            failed.return_value = RuntimeError(f"job #{self.idx} not started: the sweep was stopped")
+            failed.return_value = JobFailed(f"job #{self.idx} not started: the sweep was stopped")
             return failed
-        (self.run_dir / RETURN_FILE).unlink(missing_ok=True)  # a stale one from a previous try
         output = self.run_dir / OUTPUT_FILE
         output.parent.mkdir(parents=True, exist_ok=True)
         start = time.monotonic()
-        with output.open("wb") as out:
-            code = children.run(self.command, out)
+        requeues = 0
+        with output.open("wb") as out:  # every start of the job appends to it
+            while True:
+                (self.run_dir / RETURN_FILE).unlink(missing_ok=True)  # a stale one from a previous start
+                code = children.run(self.command, out)
+                # Exit 75 with the sweep signalled: the sweep ends (requeued itself), not the job.
+                stopped = children.stopped
+                if code != REQUEUE_EXIT_CODE or stopped or requeues == self.max_requeues:
+                    break
+                requeues += 1
+                log.warning(
+                    "#%d was preempted (exit %d): starting it again (requeue %d of at most %d)",
+                    self.idx,
+                    code,
+                    requeues,
+                    self.max_requeues,
+                )
         ret = load_job_return(self.run_dir / RETURN_FILE)
         if ret is None:  # the child died before Hydra finished the job (or failed to start)
             ret = failed
-            ret.return_value = RuntimeError(
-                f"job #{self.idx} exited with {code} without a result; its output ends:\n{_tail(output)}"
-            )
+            ret.return_value = JobFailed(self._no_result(code, requeues, stopped, output))
         log.info("#%d %s in %.0f s (%s)", self.idx, ret.status.name, time.monotonic() - start, output)
         return ret
+
+    def _no_result(self, code: Optional[int], requeues: int, stopped: bool, output: Path) -> str:
+        """One line: why job ``idx`` ended without a JobReturn."""
+        if code is None:
+            return f"job #{self.idx} not started again: the sweep was stopped"
+        if code == REQUEUE_EXIT_CODE and stopped:
+            return f"job #{self.idx} checkpointed on the sweep's signal (exit {code}); run the sweep again to resume it"
+        if code == REQUEUE_EXIT_CODE:
+            return (
+                f"job #{self.idx} was preempted (exit {code}) {requeues + 1} times, more than "
+                f"hydra.launcher.max_requeues={self.max_requeues}; run the sweep again to resume it from its checkpoint"
+            )
+        return f"job #{self.idx} exited with {code} without a result: {_last_line(output)} (see {output})"
 
 
 class Children:
@@ -111,7 +152,9 @@ class Children:
         with self._lock:
             if self.stopped:
                 return None
-            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+            # A thread of the pool starts the child and waits for it, so the parent-death
+            # signal comes when the sweep dies, not before.
+            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, preexec_fn=die_with_parent())
             self._running.add(proc)
         try:
             return proc.wait()
@@ -146,9 +189,12 @@ def sweep_job(
     return job_config, run_dir
 
 
-def _tail(path: Path) -> str:
-    lines = path.read_text(errors="replace").splitlines()
-    return "\n".join(lines[-ERROR_TAIL_LINES:])
+def _last_line(path: Path) -> str:
+    """The last line of the file at ``path`` with text on it (a child's error line)."""
+    with path.open("rb") as f:
+        f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+        lines = [line.strip() for line in f.read().decode(errors="replace").splitlines() if line.strip()]
+    return lines[-1] if lines else "no output"
 
 
 def check_distinct_run_dirs(jobs: Sequence[Any]) -> None:
@@ -165,12 +211,21 @@ def check_distinct_run_dirs(jobs: Sequence[Any]) -> None:
 
 
 class MpiLauncher(Launcher):
-    def __init__(self, max_parallel: int = 1, ranks: Optional[int] = None, app_module: Optional[str] = None) -> None:
+    def __init__(
+        self,
+        max_parallel: int = 1,
+        ranks: Optional[int] = None,
+        app_module: Optional[str] = None,
+        max_requeues: int = 3,
+    ) -> None:
         if max_parallel < 1:
             raise ValueError(f"hydra.launcher.max_parallel must be at least 1, got {max_parallel}")
         if ranks is not None and ranks < 1:
             raise ValueError(f"hydra.launcher.ranks must be at least 1 (or null), got {ranks}")
+        if max_requeues < 0:
+            raise ValueError(f"hydra.launcher.max_requeues must be at least 0, got {max_requeues}")
         self.max_parallel = max_parallel
+        self.max_requeues = max_requeues
         self.ranks = ranks
         self.app_module = app_module
         self.config: Optional[DictConfig] = None
@@ -221,4 +276,4 @@ class MpiLauncher(Launcher):
             callback_override(JOB_RETURN_CALLBACK, SaveJobReturn),
         ]
         ranks = int(OmegaConf.select(config, MPI_RANKS_KEY, default=1))
-        return ChildJob(idx, overrides, run_dir, command, ranks)
+        return ChildJob(idx, overrides, run_dir, command, ranks, self.max_requeues)
