@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.setup-stamp
 TORCH  ?= torch==2.13.0
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint test-slow smoke bench bench-learn bench-peer sweep repro tune report compare clean
+.PHONY: help setup test lint test-slow smoke bench bench-learn bench-peer sweep repro tune tune-dir report compare clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -73,10 +73,17 @@ repro: $(STAMP)  ## reproduce the thesis and its fix (conf/experiment/thesis_rep
 
 # `make tune SEARCH=office` runs conf/search/office.yaml instead.
 SEARCH ?= quick
+# The search's sweep directory as Hydra composes it (hydra.sweep.dir: multirun/<the search's
+# `name`>, which is not always tune_<file>: solve_fast, thesis_random_search), with ARGS, so
+# that name=... or hydra.sweep.dir=... there move it as they move the sweep.
+TUNE_DIR = $(PY) -m octosweep +search=$(SEARCH) $(ARGS) --cfg all --resolve -p hydra.sweep.dir
 
-tune: $(STAMP)  ## an Optuna random search (conf/search/$(SEARCH).yaml); prints the best trial
+tune: $(STAMP)  ## an Optuna search (conf/search/$(SEARCH).yaml); prints the best trial
 	$(PY) -m octosweep -m +search=$(SEARCH) $(ARGS)
-	cat multirun/tune_$(SEARCH)/optimization_results.yaml
+	@dir="$$($(TUNE_DIR))" && echo "$$dir/optimization_results.yaml:" && cat "$$dir/optimization_results.yaml"
+
+tune-dir: $(STAMP)  ## print the sweep directory `make tune` runs SEARCH into
+	@$(TUNE_DIR)
 
 bench: $(STAMP)  ## speed benchmarks: envs, training pipeline, MPI scaling -> reports/bench/
 	$(PY) -m benchmarks.envs $(BENCH_ARGS)

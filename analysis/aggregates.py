@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.figures import Figure, plt
-from octosweep.aggregate import interquartile_mean
+from octosweep.member_aggregate import interquartile_mean
 
 Metric = Callable[[np.ndarray], np.ndarray]
 
@@ -132,7 +132,7 @@ def probability_of_improvement(x_strata: Sequence[Sequence[float]], y_strata: Se
     xs, ys = _arrays(x_strata), _arrays(y_strata)
     if len(xs) != len(ys):
         raise ValueError("X and Y need the same tasks")
-    return float(np.mean([_pairwise_win(x, y) for x, y in zip(xs, ys)]))
+    return float(np.mean([_pairwise_win(x, y) for x, y in zip(xs, ys, strict=True)]))
 
 
 def probability_of_improvement_ci(
@@ -148,7 +148,7 @@ def probability_of_improvement_ci(
     point = probability_of_improvement(xs, ys)
     rng = np.random.default_rng(seed)
     rx, ry = bootstrap_strata(xs, n_boot, rng), bootstrap_strata(ys, n_boot, rng)
-    replicates = np.mean([_pairwise_win(x, y) for x, y in zip(rx, ry)], axis=0)
+    replicates = np.mean([_pairwise_win(x, y) for x, y in zip(rx, ry, strict=True)], axis=0)
     low, high = percentile_interval(replicates, confidence)
     return point, float(low), float(high)
 
@@ -257,9 +257,9 @@ def plot_aggregate_intervals(table: pd.DataFrame, confidence: float = 0.95) -> F
     variants = sorted(table["variant"].unique())
     fig, axes = plt.subplots(1, len(METRICS), figsize=(14, 0.45 * len(variants) + 1.6), sharey=True, squeeze=False)
     y = np.arange(len(variants))[::-1]
-    for ax, name in zip(axes[0], METRICS):
+    for ax, name in zip(axes[0], METRICS, strict=True):
         rows = table[table["metric"] == name].set_index("variant").loc[variants]
-        for i, (yi, (_, row)) in enumerate(zip(y, rows.iterrows())):
+        for i, (yi, (_, row)) in enumerate(zip(y, rows.iterrows(), strict=True)):
             color = f"C{i % 10}"
             ax.plot([row["low"], row["high"]], [yi, yi], color=color, linewidth=6, alpha=0.5, solid_capstyle="butt")
             ax.plot([row["value"]], [yi], "|", color="black", markersize=14)
@@ -295,7 +295,7 @@ def plot_performance_profiles(profiles: pd.DataFrame, confidence: float = 0.95) 
 
 def plot_improvement(table: pd.DataFrame, confidence: float = 0.95) -> Figure:
     """P(X > Y) per pair (top to bottom in the table's order), its CI bar, 0.5 marked."""
-    labels = [f"P({x} > {y})" for x, y in zip(table["x"], table["y"])]
+    labels = [f"P({x} > {y})" for x, y in zip(table["x"], table["y"], strict=True)]
     fig, ax = plt.subplots(figsize=(9, 0.35 * len(labels) + 1.4))
     y = np.arange(len(labels))[::-1]
     ax.hlines(y, table["low"], table["high"], linewidth=6, alpha=0.5, color="C0")
@@ -315,7 +315,7 @@ def plot_iqm_curves(curves: pd.DataFrame, confidence: float = 0.95) -> Figure:
     variant (sorted) with its CI band."""
     axes_present = [c for c in EFFICIENCY_AXES if c in curves]
     fig, axes = plt.subplots(1, len(axes_present), figsize=(14, 4.2), squeeze=False)
-    for ax, counter in zip(axes[0], axes_present):
+    for ax, counter in zip(axes[0], axes_present, strict=True):
         for variant, data in curves.groupby("variant", sort=True):
             (line,) = ax.plot(data[counter], data["iqm"], label=variant)
             ax.fill_between(data[counter], data["low"], data["high"], color=line.get_color(), alpha=0.2, linewidth=0)
@@ -355,7 +355,8 @@ def format_improvement_table(table: pd.DataFrame) -> pd.DataFrame:
             "Y": table["y"],
             "tasks": table["tasks"],
             "P(X > Y) (95 % CI)": [
-                f"{p:.2f} ({a:.2f}, {b:.2f})" for p, a, b in zip(table["probability"], table["low"], table["high"])
+                f"{p:.2f} ({a:.2f}, {b:.2f})"
+                for p, a, b in zip(table["probability"], table["low"], table["high"], strict=True)
             ],
         }
     )

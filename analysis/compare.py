@@ -22,12 +22,12 @@ def sweep_names(roots: Sequence[Path]) -> list[str]:
     """A short name per root: its directory name, or its whole path where names repeat
     (two sweeps both called multirun/quick on different machines' copies)."""
     names = [r.resolve().name or str(r) for r in roots]
-    return [str(r) if names.count(n) > 1 else n for r, n in zip(roots, names)]
+    return [str(r) if names.count(n) > 1 else n for r, n in zip(roots, names, strict=True)]
 
 
 def label_sweeps(runs: pd.DataFrame, roots: Sequence[Path]) -> pd.DataFrame:
     """runs with a ``sweep`` column: the name of the innermost root that holds the run's path."""
-    resolved = [(Path(r).resolve(), n) for r, n in zip(roots, sweep_names(roots))]
+    resolved = [(Path(r).resolve(), n) for r, n in zip(roots, sweep_names(roots), strict=True)]
 
     def sweep_of(path: str) -> str:
         p = Path(path).resolve()

@@ -45,7 +45,7 @@ def plot_success_curves(curves: pd.DataFrame, window: int = SMOOTHING_WINDOW, nc
     fig, axes = plt.subplots(nrows, ncols, figsize=(5 * ncols, 3.8 * nrows), squeeze=False)
     for ax in axes.flat[len(tasks) :]:
         ax.set_visible(False)
-    for ax, task in zip(axes.flat, tasks):
+    for ax, task in zip(axes.flat[: len(tasks)], tasks, strict=True):
         for variant, data in curves[curves["task"] == task].groupby("variant", sort=True):
             (line,) = ax.plot(data["epoch"], data["median"], label=variant)
             ax.fill_between(data["epoch"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)

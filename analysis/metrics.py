@@ -67,7 +67,7 @@ def aggregate_metrics(steps: pd.DataFrame, by: str = "variant") -> pd.DataFrame:
 def plot_step_metrics(agg: pd.DataFrame, title: str, by: str = "variant") -> Figure:
     """Four panels (METRICS order), a median line with IQR band per ``by`` value (sorted)."""
     fig, axes = plt.subplots(1, len(METRICS), figsize=(4.2 * len(METRICS), 3.4), squeeze=False)
-    for ax, metric in zip(axes[0], METRICS):
+    for ax, metric in zip(axes[0], METRICS, strict=True):
         for key, data in agg[agg["metric"] == metric].groupby(by, sort=True):
             (line,) = ax.plot(data["t"], data["median"], label=str(key), marker=".")
             ax.fill_between(data["t"], data["q25"], data["q75"], color=line.get_color(), alpha=0.25, linewidth=0)

@@ -64,7 +64,7 @@ class Occupancy:
         shape = np.array(self.grid.shape)
         start = np.clip(np.floor((bounds[0] - self.lower) / self.voxel + 1e-9).astype(int), 0, shape - 1)
         stop = np.clip(np.ceil((bounds[1] - self.lower) / self.voxel - 1e-9).astype(int), start + 1, shape)
-        index = tuple(slice(a, b) for a, b in zip(start, stop))
+        index = tuple(slice(a, b) for a, b in zip(start, stop, strict=True))
         known = None if self.known is None else self.known[index]
         return Occupancy(self.grid[index], self.lower + start * self.voxel, self.voxel, known, self.threshold)
 
@@ -153,7 +153,7 @@ def plot_octree_episode(occupancy: Occupancy, episode: pd.DataFrame, max_step_si
         image = occupancy.grid.mean(axis=k)  # (n_u, n_v)
         extent = (occupancy.lower[u], occupancy.upper[u], occupancy.lower[v], occupancy.upper[v])
         ax.imshow(image.T, origin="lower", extent=extent, cmap="Reds", vmin=0.0, vmax=1.0, interpolation="nearest")
-        for before, target, collided in zip(path["before"], path["targets"], path["collided"]):
+        for before, target, collided in zip(path["before"], path["targets"], path["collided"], strict=True):
             if collided:
                 ax.plot(before[u], before[v], "x", color="red", markersize=16, markeredgewidth=3, label="collision")
             else:

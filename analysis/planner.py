@@ -62,7 +62,7 @@ class VoxelPlanner:
         batched = getattr(getattr(self.world, "world", None), "collides", None)  # envs' OctreeWorld
         if batched is not None:
             return np.asarray(batched(starts, ends), dtype=bool)
-        return np.array([self.world.collides(a, b) for a, b in zip(starts, ends)], dtype=bool)
+        return np.array([self.world.collides(a, b) for a, b in zip(starts, ends, strict=True)], dtype=bool)
 
     def _edge_mask(self) -> np.ndarray:
         """uint32 per cell (flat, C order): bit k set when the move to neighbour ``_NEIGHBOURS[k]`` is clear.
@@ -74,8 +74,8 @@ class VoxelPlanner:
         flat_centres, flat_ids = self.centres.reshape(-1, 3), np.arange(self.free.size).reshape(self.shape)
         steps = _flat_steps(self.shape)
         for k, step in enumerate(_NEIGHBOURS):
-            src = tuple(slice(max(0, -s), n - max(0, s)) for s, n in zip(step, self.shape))
-            dst = tuple(slice(max(0, s), n - max(0, -s)) for s, n in zip(step, self.shape))
+            src = tuple(slice(max(0, -s), n - max(0, s)) for s, n in zip(step, self.shape, strict=True))
+            dst = tuple(slice(max(0, s), n - max(0, -s)) for s, n in zip(step, self.shape, strict=True))
             a = flat_ids[src][self.free[src] & self.free[dst]]
             for lo in range(0, len(a), _EDGE_BATCH):
                 ca = a[lo : lo + _EDGE_BATCH]

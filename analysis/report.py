@@ -364,7 +364,7 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
         )
         views.append(episode_figure(occupancy, first, max_step, title=title))
     # Each 3D view below its static projections; plotly's JavaScript comes with the first view only.
-    plots = [f'{png}\n<div class="view3d">{view}</div>' for png, view in zip(plots, figures_html(views))]
+    plots = [f'{png}\n<div class="view3d">{view}</div>' for png, view in zip(plots, figures_html(views), strict=True)]
     report.add(
         "Octree trajectory plots (thesis figs. 4.3-4.11)",
         note(
@@ -432,7 +432,8 @@ def build_report(
     runset = load_runs(roots, progress_bar=True)
     if runset.runs.empty:
         raise AnalysisError(
-            "no usable runs: " + "; ".join(f"{r}: {p}" for r, p in zip(runset.issues["run"], runset.issues["problem"]))
+            "no usable runs: "
+            + "; ".join(f"{r}: {p}" for r, p in zip(runset.issues["run"], runset.issues["problem"], strict=True))
         )
     # Each root a configuration: its name joins the variant where two sweeps' labels would collide.
     runs = compare_variants(runset.runs, roots, by, runset.config_keys)

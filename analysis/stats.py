@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from octosweep.aggregate import interquartile_mean, iqm
+from octosweep.member_aggregate import interquartile_mean, iqm
 
 # docs/environments.md, Thesis results: what the thesis reports, as (upper bound on success, text). The room
 # tasks all had zero success; RandomDirection stayed below 20 % for all four variants.
@@ -120,10 +120,12 @@ def format_success_table(table: pd.DataFrame) -> pd.DataFrame:
             "variant": table["variant"],
             "seeds": table["n"],
             "median [IQR]": [
-                f"{pct(m)} [{pct(a)}, {pct(b)}]" for m, a, b in zip(table["median"], table["q25"], table["q75"])
+                f"{pct(m)} [{pct(a)}, {pct(b)}]"
+                for m, a, b in zip(table["median"], table["q25"], table["q75"], strict=True)
             ],
             "IQM (95 % CI)": [
-                f"{pct(m)} ({pct(a)}, {pct(b)})" for m, a, b in zip(table["iqm"], table["iqm_low"], table["iqm_high"])
+                f"{pct(m)} ({pct(a)}, {pct(b)})"
+                for m, a, b in zip(table["iqm"], table["iqm_low"], table["iqm_high"], strict=True)
             ],
             "thesis (2018)": table["thesis"],
             "median above thesis": table["beats_thesis"].map({True: "yes", False: "no"}).fillna(""),
@@ -189,12 +191,12 @@ def format_time_to_solve_table(table: pd.DataFrame) -> pd.DataFrame:
     out = {
         "task": table["task"],
         "variant": table["variant"],
-        "solved": [f"{s} / {n}" for s, n in zip(table["solved"], table["runs"])],
+        "solved": [f"{s} / {n}" for s, n in zip(table["solved"], table["runs"], strict=True)],
     }
-    for cost, label in zip(SOLVE_COSTS, ("wall seconds", "CPU seconds", "updates", "env steps")):
+    for cost, label in zip(SOLVE_COSTS, ("wall seconds", "CPU seconds", "updates", "env steps"), strict=True):
         out[f"{label}: median [IQR]"] = [
             f"{number(m)} [{number(a)}, {number(b)}]"
-            for m, a, b in zip(table[f"{cost}_median"], table[f"{cost}_q25"], table[f"{cost}_q75"])
+            for m, a, b in zip(table[f"{cost}_median"], table[f"{cost}_q25"], table[f"{cost}_q75"], strict=True)
         ]
     return pd.DataFrame(out)
 

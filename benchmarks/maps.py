@@ -174,7 +174,7 @@ def write_bt(path: str, labels: np.ndarray, corner_key: np.ndarray, resolution: 
         pad_low = origin % 2
         pad_high = (np.array(codes.shape) + pad_low) % 2
         if pad_low.any() or pad_high.any():
-            codes = np.pad(codes, list(zip(pad_low, pad_high)))
+            codes = np.pad(codes, list(zip(pad_low, pad_high, strict=True)))
             origin = origin - pad_low
         parents = codes
         for axis in range(3):  # a pair of equal codes stays, any other pair (or SPLIT) becomes SPLIT

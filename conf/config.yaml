@@ -4,6 +4,11 @@ defaults:
   - schema
   - task: random_direction
   - agent: her_ddpg
+  # Epochs and cycles (conf/budget/): none by default (the schema's). `budget=long` picks one,
+  # with a preset or without; a preset that names one (`override /budget: two_hours`) sets
+  # its default, and a preset that sets epochs itself (quick, time_to_solve, the searches
+  # quick and solve_fast) keeps them over a budget's: there give epochs=... instead.
+  - budget: null
   # An agent preset's settings for one task, where the task needs other values than the
   # preset's (conf/tuned/<agent>_<task>.yaml, as rl-baselines3-zoo keeps hyperparameters per env).
   - optional tuned: ${agent}_${task}
@@ -21,7 +26,7 @@ hydra:
         # Keys that do not change what is trained stay out of the run directory's name, so
         # the same run started again (or by another launcher) finds its directory and resumes.
         exclude_keys: [trial.storage, trial.study_name, trial.number, trial.member, mpi.ranks, mpi.check_every,
-                       resume.on_bad_checkpoint, progress_bar, logger, hydra.launcher, hydra/launcher, hydra/sweeper, experiment, name]
+                       resume.on_bad_checkpoint, resume.on_config_change, progress_bar, logger, hydra.launcher, hydra/launcher, hydra/sweeper, experiment, name]
   run:
     dir: outputs/${name}/${task.name}/${run_dir_name:${hydra:job.override_dirname}}
   sweep:

@@ -148,7 +148,7 @@ def test_spl_by_hand() -> None:
             ([(2.0, 0, 0)], [False], True),  # moved 2 < l: efficiency 1
         ]
     ):
-        for t, (offset, c) in enumerate(zip(offsets, collided)):
+        for t, (offset, c) in enumerate(zip(offsets, collided, strict=True)):
             rows.append(
                 dict(
                     run="r",

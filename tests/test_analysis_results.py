@@ -80,8 +80,8 @@ def test_tables_by_cell_and_goal_frame(study: Path, tmp_path: Path) -> None:
     # Cells in the task order of docs/environments.md, Tasks (RandomDirection first, its cells
     # by name), frames thesis before absolute.
     assert [r[0] for r in rows] == ["RandomDirection dense/discrete", "RandomDirection sparse/continuous", "WallNear"]
-    for row, c in zip(rows, (1, 0)):
-        for col, frame in zip(row[2:], FRAMES):
+    for row, c in zip(rows[:2], (1, 0), strict=True):  # the RandomDirection cells
+        for col, frame in zip(row[2:], FRAMES, strict=True):
             values = np.array([final_success(c, frame, s) for s in range(5)]) * 100
             q25, med, q75 = np.quantile(values, [0.25, 0.5, 0.75])
             assert col == f"{med:.0f} [{q25:.0f}, {q75:.0f}]"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import doc_commands
-from doc_commands import Command, all_commands, extract, fill_placeholders, not_run_reason, shrink
+from doc_commands import all_commands, extract, fill_placeholders, not_run_reason, shrink
 
 DOC = """# Title
 
@@ -79,4 +79,12 @@ def test_the_documents_show_commands_and_only_known_ones_are_not_run() -> None:
     assert {c.text for c in not_run} >= {"make test", "make smoke"}
     # Everything else runs: at most the listed exceptions are left out.
     assert len(not_run) <= len(doc_commands.NOT_RUN) + 2
-    assert all(isinstance(c, Command) for c in commands)
+    # Every command points at the line of its document it starts on.
+    for command in commands:
+        path, line = command.source.rsplit(":", 1)
+        lines = (doc_commands.ROOT / path).read_text().splitlines()
+        start = lines[int(line) - 1]
+        if command.kind == "bash":
+            assert start.strip() and start.split()[0] == command.text.split()[0], command
+        else:
+            assert lines[int(line) - 2].startswith("```python") and command.text.startswith(start), command

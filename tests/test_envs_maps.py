@@ -24,7 +24,7 @@ def _state(tree, point):
 
 def _grid(low, high):
     """Voxel centres (1 m voxels) of the box low..high."""
-    axes = [np.arange(lo + 0.5, hi) for lo, hi in zip(low, high)]
+    axes = [np.arange(lo + 0.5, hi) for lo, hi in zip(low, high, strict=True)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 

@@ -26,7 +26,11 @@ def _voxels(boxes, resolution):
     """Centres of the voxels filling each (low, high) box."""
     points = set()
     for low, high in boxes:
-        points.update(itertools.product(*(np.arange(lo + resolution / 2, hi, resolution) for lo, hi in zip(low, high))))
+        points.update(
+            itertools.product(
+                *(np.arange(lo + resolution / 2, hi, resolution) for lo, hi in zip(low, high, strict=True))
+            )
+        )
     return points
 
 
@@ -56,7 +60,7 @@ def _free_cells(world):
     size = world.voxel_size
     first, last = np.floor(world.bounds / size).astype(int)
     free = set()
-    for cell in itertools.product(*(range(a, b + 1) for a, b in zip(first, last))):
+    for cell in itertools.product(*(range(a, b + 1) for a, b in zip(first, last, strict=True))):
         centre = (np.array(cell) + 0.5) * size
         node = world.tree.search(centre, world.depth)
         try:
@@ -157,11 +161,11 @@ def test_components_match_a_dense_labelling(spec, depth):
     centres = world.cell_centres(world.bounds[0], world.bounds[1])
     shape = tuple(len(np.unique(centres[:, a])) for a in range(3))
     dense, count = ndimage.label(world.is_free(centres).reshape(shape))
-    by_centre = dict(zip(map(tuple, np.round(centres, 6)), dense.reshape(-1)))
+    by_centre = dict(zip(map(tuple, np.round(centres, 6)), dense.reshape(-1), strict=True))
     ours, labels = envs.sampling.free_components(world)
     theirs = np.array([by_centre[tuple(c)] for c in np.round(ours, 6)])
     assert len(ours) == (dense > 0).sum() and (theirs > 0).all()
-    pairs = set(zip(labels, theirs))
+    pairs = set(zip(labels, theirs, strict=True))
     assert len(pairs) == len(set(labels)) == count  # one to one
 
 

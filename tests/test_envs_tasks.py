@@ -45,14 +45,14 @@ def test_office_start_and_goal_are_joined_by_a_free_path():
     assert abs(env.position[1]) < 1.2 and env.goal[1] > 1.2  # corridor -> a room off it
     path = _bfs_path(env.world, env.position, env.goal)
     assert path is not None
-    for a, b in zip(path[:-1], path[1:]):  # each hop checked by the env's own segment test
+    for a, b in zip(path[:-1], path[1:], strict=True):  # each hop checked by the env's own segment test
         assert not env.collides(a, b)
 
 
 def test_office_randomized_pairs_are_far_apart_and_connected():
     env = gym.make("octree/OfficeRandomized-v0").unwrapped
     centres, labels = free_components(env.world)
-    lookup = {tuple(np.round(c, 6)): label for c, label in zip(centres, labels)}
+    lookup = {tuple(np.round(c, 6)): label for c, label in zip(centres, labels, strict=True)}
     for seed in range(20):
         env.reset(seed=seed)
         assert np.linalg.norm(env.position - env.goal) >= 5.0

@@ -32,7 +32,7 @@ def single_env_episodes(agent: Any, cfg, n_episodes: int, seed: int) -> pd.DataF
     while running:
         actions = agent.act({key: np.stack([obs[i][key] for i in running]) for key in obs[0]}, deterministic=True)
         still = []
-        for action, i in zip(actions, running):
+        for action, i in zip(actions, running, strict=True):
             base = envs_[i].unwrapped
             position, goal, desired = base.position.copy(), base.goal.copy(), obs[i]["desired_goal"]
             offset = action * max_step

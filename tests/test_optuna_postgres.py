@@ -48,7 +48,7 @@ def test_two_sweepers_share_one_study(tmp_path, postgres_url):
         for i in range(2)
     ]
     outputs = [p.communicate(timeout=120)[0] for p in sweepers]
-    for proc, out in zip(sweepers, outputs):
+    for proc, out in zip(sweepers, outputs, strict=True):
         assert proc.returncode == 0, out
 
     trials = optuna.load_study(study_name="octosweep", storage=postgres_url).trials

@@ -33,26 +33,51 @@ RESULT = {
 TINY_PEER = {"batch_size": 16, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}}
 
 
-def test_peer_run_gives_a_well_formed_record():
-    record = peer_run(
-        "random_direction", seed=0, budget=60, eval_every=20, eval_episodes=2, learning_starts=20, **TINY_PEER
+def tiny_peer_run(threshold: float) -> dict:
+    return peer_run(
+        "random_direction",
+        seed=0,
+        threshold=threshold,
+        budget=60,
+        eval_every=20,
+        eval_episodes=2,
+        learning_starts=20,
+        **TINY_PEER,
     )
+
+
+def check_record(record: dict, threshold: float) -> None:
     assert record["side"] == "peer" and record["task"] == "random_direction" and record["seed"] == 0
-    solved = record["solved"]
-    assert set(solved) == {"threshold", "wall_s", "updates", "env_steps", "eval_s"}
-    assert 1 <= len(record["curve"]) <= 3
+    assert set(record["solved"]) == {"threshold", "wall_s", "updates", "env_steps", "eval_s"}
+    assert record["solved"]["threshold"] == threshold
     assert [p["env_steps"] for p in record["curve"]] == [20 * (i + 1) for i in range(len(record["curve"]))]
     assert all(0 <= p["test_success"] <= 1 for p in record["curve"])
-    last = record["curve"][-1]
-    if solved["env_steps"] is None:  # never solved: it used the whole budget
-        assert record["env_steps"] == 60 and all(v is None for k, v in solved.items() if k != "threshold")
-    else:  # stopped at the evaluation that solved it
-        assert last["test_success"] >= 0.9 and solved["env_steps"] == last["env_steps"] == record["env_steps"]
-        assert solved["updates"] == last["updates"] == record["updates"]
-        assert solved["wall_s"] == last["wall_s"] > 0
     # one update per env step after learning_starts (SB3 trains after the step's callback)
-    assert last["updates"] == max(0, last["env_steps"] - 20 - 1)
+    assert all(p["updates"] == max(0, p["env_steps"] - 20 - 1) for p in record["curve"])
+    assert record["final_test_success"] == record["curve"][-1]["test_success"]
     json.dumps(record)
+
+
+def test_a_solved_peer_run_stops_at_the_evaluation_that_solved_it():
+    # Threshold 0: the first evaluation (at 20 env steps) solves it, whatever the policy does.
+    record = tiny_peer_run(0.0)
+    check_record(record, 0.0)
+    first = record["curve"][0]
+    assert len(record["curve"]) == 1 and record["env_steps"] == first["env_steps"] == 20
+    solved = record["solved"]
+    assert (solved["env_steps"], solved["updates"]) == (first["env_steps"], first["updates"]) == (20, 0)
+    assert solved["updates"] == record["updates"]
+    assert solved["wall_s"] == first["wall_s"] > 0 and solved["eval_s"] == first["eval_s"] > 0
+
+
+def test_an_unsolved_peer_run_uses_its_whole_budget():
+    # Test success cannot reach 1.01: every evaluation of the budget runs, and none solves.
+    record = tiny_peer_run(1.01)
+    check_record(record, 1.01)
+    assert [p["env_steps"] for p in record["curve"]] == [20, 40, 60]
+    assert record["env_steps"] == 60 and record["curve"][-1]["updates"] == 60 - 20 - 1
+    assert record["updates"] == 60 - 20  # the last step trains after its evaluation
+    assert all(v is None for k, v in record["solved"].items() if k != "threshold")
 
 
 def runs(*solved):

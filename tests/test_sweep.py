@@ -10,6 +10,7 @@ import sys
 
 import pytest
 from conftest import ROOT, TINY, app_env, run_app
+from omegaconf import OmegaConf
 
 from octosweep.config import compose
 
@@ -22,9 +23,107 @@ def test_every_experiment_preset_composes(experiment):
     assert cfg.name == experiment
 
 
-@pytest.mark.parametrize("search", sorted(p.stem for p in (CONF / "search").glob("*.yaml")))
+SEARCHES = sorted(p.stem for p in (CONF / "search").glob("*.yaml"))
+PRESETS = [f"experiment/{p.stem}" for p in sorted((CONF / "experiment").glob("*.yaml"))] + [
+    f"search/{s}" for s in SEARCHES
+]
+
+
+def compose_with_hydra(*overrides: str):
+    """compose() with the hydra node kept (its launcher, sweep dir), resolved as the app's."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from octosweep.config import CONF_DIR, register_schema
+
+    register_schema()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides), return_hydra_config=True)
+
+
+@pytest.mark.parametrize("search", SEARCHES)
 def test_every_search_preset_composes(search):
-    assert compose(f"+search={search}").name.startswith(("tune_", search))
+    cfg = compose_with_hydra(f"+search={search}")
+    assert cfg.name.startswith(("tune_", search))
+    assert cfg.hydra.sweeper.study_name == cfg.name
+    assert cfg.hydra.sweep.dir == f"multirun/{cfg.name}"
+
+
+def make_tune_dir(*variables: str) -> str:
+    """What `make tune-dir` prints: the sweep directory `make tune` reads its results from
+    (run with this interpreter, and without setting .venv up again)."""
+    proc = subprocess.run(
+        ["make", "-s", "--no-print-directory", "-o", ".venv/.setup-stamp", "tune-dir", f"PY={sys.executable}",
+         *variables],
+        cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip()
+
+
+@pytest.mark.parametrize("search", SEARCHES)
+def test_make_tune_reads_the_sweep_dir_of_every_search(search):
+    # solve_fast and thesis_random_search are not named tune_<file>: the Makefile asks Hydra.
+    assert make_tune_dir(f"SEARCH={search}") == compose_with_hydra(f"+search={search}").hydra.sweep.dir
+
+
+def test_make_tune_prints_the_results_of_the_sweep_it_ran(tmp_path):
+    sweep = tmp_path / "sweep"
+    args = [*TINY, "epochs=1", "hydra.sweeper.n_trials=1", f"hydra.sweep.dir={sweep}"]
+    assert make_tune_dir("SEARCH=quick", f"ARGS={' '.join(args)}") == str(sweep)
+    proc = subprocess.run(
+        ["make", "-s", "--no-print-directory", "-o", ".venv/.setup-stamp", "tune", f"PY={sys.executable}",
+         "SEARCH=quick", f"ARGS={' '.join(args)}"],
+        cwd=ROOT, env=app_env(), capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    results = sweep / "optimization_results.yaml"
+    assert f"{results}:" in proc.stdout
+    assert results.read_text().strip() in proc.stdout
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_every_preset_runs_its_jobs_through_the_local_launcher(preset):
+    import yaml
+
+    preset_yaml = yaml.safe_load((CONF / f"{preset}.yaml").read_text())
+    assert {"override /hydra/launcher": "local"} in preset_yaml["defaults"]
+    # max_parallel and ranks are conf/hydra/launcher/local.yaml's, written there once.
+    assert "launcher" not in preset_yaml.get("hydra", {})
+    group, name = preset.split("/")
+    cfg = compose_with_hydra(f"+{group}={name}")
+    assert cfg.hydra.runtime.choices["hydra/launcher"] == "local"
+    assert (cfg.hydra.launcher.max_parallel, cfg.hydra.launcher.ranks) == (2, 1)
+
+
+def test_local_is_the_mpi_launcher_with_this_machines_defaults_and_mpi_still_works():
+    local = compose_with_hydra("hydra/launcher=local").hydra.launcher
+    old = compose_with_hydra("hydra/launcher=mpi").hydra.launcher
+    assert local._target_ == old._target_ == "hydra_plugins.octosweep_mpi_launcher.launcher.MpiLauncher"
+    assert (local.max_parallel, local.ranks) == (2, 1)
+    assert (old.max_parallel, old.ranks) == (1, None)  # the registered node's own defaults
+    assert compose_with_hydra("hydra/launcher=local", "hydra.launcher.max_parallel=4").hydra.launcher.max_parallel == 4
+
+
+@pytest.mark.parametrize("budget", sorted(p.stem for p in (CONF / "budget").glob("*.yaml")))
+def test_a_budget_applies_with_or_without_a_preset(budget):
+    import yaml
+
+    values = yaml.safe_load((CONF / "budget" / f"{budget}.yaml").read_text())
+    expected = (values["epochs"], values["protocol"]["n_cycles"])
+    assert (compose(f"budget={budget}").epochs, compose(f"budget={budget}").protocol.n_cycles) == expected
+    on_a_preset = compose("+experiment=walls_long", f"budget={budget}", "task=wall_near")
+    assert (on_a_preset.epochs, on_a_preset.protocol.n_cycles) == expected
+    with_a_search = compose("+search=office", f"budget={budget}")
+    assert (with_a_search.epochs, with_a_search.protocol.n_cycles) == expected
+
+
+def test_no_budget_keeps_the_schemas_epochs_and_cycles():
+    from octosweep.config import Config
+
+    cfg = compose()
+    assert (cfg.epochs, cfg.protocol.n_cycles) == (Config.epochs, Config().protocol.n_cycles)
+    assert compose_with_hydra().hydra.runtime.choices["budget"] is None
 
 
 @pytest.mark.parametrize("cell", sorted(p.stem for p in (CONF / "cell").glob("*.yaml")))
@@ -71,6 +170,8 @@ def test_every_tuned_file_names_an_agent_and_a_task(tuned):
     # A misspelt name would never apply (the defaults entry is optional), so say so here.
     pairs = {f"{a.stem}_{t.stem}" for a in (CONF / "agent").glob("*.yaml") for t in (CONF / "task").glob("*.yaml")}
     assert tuned in pairs
+    # The run's config.yaml and its report's label name the file that applied.
+    assert OmegaConf.load(CONF / "tuned" / f"{tuned}.yaml").tuned == tuned
 
 
 def test_a_tuned_file_applies_to_its_agent_on_its_task_only():

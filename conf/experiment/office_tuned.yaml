@@ -2,15 +2,12 @@
 # Office-v0 in the absolute frame with trial 3 of `make tune SEARCH=office`, at the
 # two_hours budget, on seeds 1-5 (the search's trials all ran seed 0):
 #   python -m octosweep -m +experiment=office_tuned
-# Every trial of that search had test success 0 (its objective), so trial 3 is the one with
-# the highest training success (exploration on, mean of the last 5 epochs: 0.67; her_ddpg's
-# defaults: 0.40 median of the last epoch). Measured on seeds 1-5 (docs/results/office_tuned/):
-# test success 0 [0, 0] %, training success 15 [0, 25] %, below the defaults' 40 [30, 45] %:
-# at this budget no trial learns Office, so the search ranked noise (README: the random search).
+# Evidence (it learns Office no better than her_ddpg's defaults): docs/results/office_tuned/NOTES.md
+# and docs/results/office_tuned/README.md.
 defaults:
-  - /budget: two_hours
+  - override /budget: two_hours
   - override /task: office
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: office_tuned
 goal_frame: absolute
@@ -25,9 +22,6 @@ agent:
   noise_eps: 0.14882297805872194     # 0.2
 
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       seed: 1,2,3,4,5

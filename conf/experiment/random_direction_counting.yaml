@@ -1,7 +1,7 @@
 # @package _global_
 # How much of RandomDirection's success is the way an episode ends and is counted
 # (docs/environments.md, Success and episode end): its four cells (conf/cell/random_direction_*)
-# x 5 seeds at budget=two_hours, her_ddpg, two runs at a time through the MPI launcher, in
+# x 5 seeds at budget=two_hours, her_ddpg, two runs at a time through the local launcher, in
 #   the fixed frames (relative, absolute) under both protocol.episode_end values: terminate
 #     (octosweep's: the first success ends the episode and counts) and fixed_horizon (the
 #     thesis's agent, baselines' HER: T steps, is_success at the last one), 80 runs;
@@ -12,14 +12,11 @@
 #   python -m octosweep -m +experiment=random_direction_counting goal_frame=thesis protocol.episode_end=fixed_horizon
 # A killed sweep started again skips the runs that finished and resumes the others.
 defaults:
-  - /budget: two_hours
-  - override /hydra/launcher: mpi
+  - override /budget: two_hours
+  - override /hydra/launcher: local
 
 name: random_direction_counting
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       +cell: random_direction_sparse_continuous,random_direction_sparse_discrete,random_direction_dense_continuous,random_direction_dense_discrete

@@ -1,16 +1,13 @@
 # @package _global_
-# The thesis's RandomDirection study (fig. 4.2): its four reward x observation variants
-# x 5 seeds, 100 epochs, in the thesis's goal frame.
+# The thesis's RandomDirection study (fig. 4.2): its four reward x observation variants x 5
+# seeds at the thesis's budget (budget=thesis: 100 epochs of 50 cycles), in the thesis's goal frame.
 defaults:
-  - override /hydra/launcher: mpi
+  - override /budget: thesis
+  - override /hydra/launcher: local
 
 name: thesis_random_direction
-epochs: 100
 goal_frame: thesis
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       task: random_direction

@@ -3,7 +3,7 @@
 # reproduce its failure and show the fix (docs/results/):
 #   10 cells (6 room and office tasks; RandomDirection x 4 reward/observation variants)
 #   x goal_frame thesis, relative, absolute x 5 seeds = 150 runs of her_ddpg,
-#   two at a time (one per core) through the MPI launcher.
+#   two at a time (one per core) through the local launcher.
 # Episodes run as the thesis's agent ran them (protocol.episode_end=fixed_horizon): OpenAI
 # baselines' HER ignored the env's done, stepped every episode T steps and counted is_success
 # at the last step only, so reaching the goal and leaving it is a failure. The fixed frames run
@@ -13,14 +13,11 @@
 #   python -m octosweep -m +experiment=thesis_repro budget=smoke  # or budget=thesis
 # A killed sweep started again skips the runs that finished and resumes the others.
 defaults:
-  - /budget: two_hours
-  - override /hydra/launcher: mpi
+  - override /budget: two_hours
+  - override /hydra/launcher: local
 
 name: thesis_repro
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       # The longest runs first, so that the last ones to finish are short.

@@ -13,7 +13,7 @@
 # rooms; docs/results/time_to_solve: every task, her_fast before its short rollouts, which
 # protocol.rollout_share=1 gives back).
 defaults:
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: time_to_solve
 goal_frame: absolute
@@ -24,9 +24,6 @@ stop:
   threshold: 0.9
   patience: 2
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       # Seeds slowest and the agent fastest: a seed's two runs side by side, and a killed

@@ -8,16 +8,13 @@
 # x 3 seeds, two runs at a time:
 #   python -m octosweep -m +experiment=wall_near_updates
 defaults:
-  - /budget: long
+  - override /budget: long
   - override /task: wall_near
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: wall_near_updates
 goal_frame: absolute
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       protocol.n_batches: 40,8

@@ -5,14 +5,11 @@
 #   python -m octosweep -m +experiment=walls_long
 #   python -m octosweep -m +experiment=walls_long goal_frame=relative   # the other fixed frame
 defaults:
-  - /budget: long
-  - override /hydra/launcher: mpi
+  - override /budget: long
+  - override /hydra/launcher: local
 
 name: walls_long
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     params:
       # The longest runs first, so that the last ones to finish are short.

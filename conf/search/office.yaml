@@ -4,18 +4,15 @@
 # (15 epochs of 10 cycles), so that the best trial compares with its table. 12 trials, two
 # at a time: about 12 minutes on 2 cores.
 defaults:
-  - /budget: two_hours
+  - override /budget: two_hours
   - override /task: office
   - override /hydra/sweeper: optuna
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: tune_office
 goal_frame: absolute
 
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     study_name: ${name}
     n_trials: 12

@@ -4,7 +4,7 @@
 #   python -m octosweep -m +search=quick
 defaults:
   - override /hydra/sweeper: optuna
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: tune_quick
 task:
@@ -15,9 +15,6 @@ protocol:
   n_batches: 20
 
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     study_name: ${name}
     n_trials: 12

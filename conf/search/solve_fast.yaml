@@ -13,7 +13,7 @@
 defaults:
   - override /task: wall_far
   - override /hydra/sweeper: optuna
-  - override /hydra/launcher: mpi
+  - override /hydra/launcher: local
 
 name: solve_fast
 goal_frame: absolute
@@ -31,9 +31,6 @@ objective:
   unit: cpu_s     # wall seconds would count whatever else shares this machine
 
 hydra:
-  launcher:
-    max_parallel: 2
-    ranks: 1
   sweeper:
     study_name: ${name}
     n_trials: 16

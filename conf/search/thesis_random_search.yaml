@@ -7,6 +7,7 @@
 # Add hydra.sweeper.storage=postgresql+psycopg2://user@host/db to share it between machines.
 defaults:
   - override /hydra/sweeper: optuna
+  - override /hydra/launcher: local
 
 name: thesis_random_search
 

@@ -80,7 +80,7 @@ class OctosweepSubmitit(submitit_launcher.BaseSubmititLauncher):
         submitted: Dict[int, Any] = {}
         for ranks in sorted({job.ranks for job in jobs}):  # one array per allocation size
             group = [job for job in jobs if job.ranks == ranks]
-            for job, handle in zip(group, self._submit(group, ranks)):
+            for job, handle in zip(group, self._submit(group, ranks), strict=True):
                 submitted[job.idx] = handle
         return [self._result(job, submitted[job.idx]) for job in jobs]
 
@@ -126,7 +126,7 @@ class OctosweepSubmitit(submitit_launcher.BaseSubmititLauncher):
         state = Singleton.get_state()
         args = [(job.overrides, "hydra.sweep.dir", job.idx, f"job_id_for_{job.idx}", state) for job in jobs]
         try:
-            return executor.map_array(self, *zip(*args))
+            return executor.map_array(self, *zip(*args, strict=True))
         except submitit.core.utils.FailedJobError as error:  # sbatch refused: its message, one line
             lines = [line.strip() for line in str(error).splitlines() if line.strip()]
             said = [line for line in lines if line.startswith("sbatch:")] or lines[-1:] or [repr(error)]

@@ -1,5 +1,9 @@
-"""How several seeds' values combine into one: a trial's objective over its seeds, and its
-value at each epoch that the pruner judges. Torch-free: the sweeper plugin imports it."""
+"""How an Optuna trial's members (its seeds x variants, ``hydra.sweeper.seeds_per_trial`` and
+``variants``) combine into the trial's one value: its objective over the members, and its
+value at each epoch that the pruner judges (``hydra.sweeper.aggregate``: median, mean, min,
+iqm). Torch-free: the sweeper plugin imports it, and so do the app's trial reporter
+(octosweep/trial.py) and analysis/ (for the IQM). Not to be confused with
+analysis/aggregates.py, the report's aggregates over tasks and runs (Agarwal et al. 2021)."""
 
 from __future__ import annotations
 
