@@ -21,26 +21,16 @@ import pandas as pd
 import yaml
 from omegaconf import OmegaConf
 
+from octosweep.config import flatten as flatten_config
+from octosweep.identity import changes_since, read_identity
+from octosweep.run_files import EPISODE_COLUMNS, SOLVED_FIELDS
+
 # Files whose presence marks a directory as a run directory (any one suffices, so that a
 # run killed before it wrote its config is still found and reported).
 RUN_MARKERS = ("config.yaml", "progress.csv", "result.json", ".hydra")
-PROGRESS_REQUIRED = ("epoch", "test_success")
-EPISODE_REQUIRED = (
-    "episode",
-    "t",
-    "x",
-    "y",
-    "z",
-    "ax",
-    "ay",
-    "az",
-    "goal_x",
-    "goal_y",
-    "goal_z",
-    "collision",
-    "distance",
-    "success",
-)
+PROGRESS_REQUIRED = ("epoch", "test_success")  # of PROGRESS_COLUMNS: what a curve needs
+# Columns of episodes.parquet an analysis needs (dg_* are the agent's view, optional).
+EPISODE_REQUIRED = tuple(c for c in EPISODE_COLUMNS if not c.startswith("dg_"))
 # Short names for the config values a comparison is usually about, and the flattened
 # config keys they are read from, first match wins (the suffix rule below is the fallback).
 CANONICAL_KEYS: Mapping[str, tuple[str, ...]] = {
@@ -87,16 +77,7 @@ class RunSet:
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested mapping -> {"a.b.c": value}; lists become tuples so the values are hashable."""
-    flat: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(flatten(value, f"{name}."))
-        elif isinstance(value, list):
-            flat[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        else:
-            flat[name] = value
-    return flat
+    return flatten_config(tree, prefix, hashable=True)
 
 
 @functools.cache
@@ -204,11 +185,12 @@ class _Skip(Exception):
 
 
 def _load_one(
-    run_id: str, run_dir: Path
+    run_id: str, run_dir: Path, compose_cache: dict | None = None
 ) -> tuple[dict[str, Any], list[str], pd.DataFrame, pd.DataFrame | None, list[tuple[str, str]]]:
     """One run -> (row, its config keys, progress, episodes or None, [(problem, action)]).
 
-    Raises _Skip for a run that cannot be used at all.
+    Raises _Skip for a run that cannot be used at all, a stale one included: one whose
+    recorded identity differs from what its overrides compose to today (octosweep.identity).
     """
     result_path = run_dir / "result.json"
     if not result_path.exists():
@@ -233,6 +215,20 @@ def _load_one(
         raise _Skip(f"progress.csv lacks {', '.join(missing)}")
 
     problems: list[tuple[str, str]] = []
+    try:
+        changes = changes_since(run_dir, compose_cache)
+    except ValueError as exc:
+        changes = None
+        problems.append((f"not checked against today's config: {exc}", "kept"))
+    if changes:
+        raise _Skip(
+            f"stale: its config or packages have changed since it ran ({'; '.join(map(str, changes))}); "
+            "rerun it with resume.on_config_change=restart"
+        )
+    kept = (read_identity(run_dir) or (None, False))[0]
+    if kept is not None and kept.kept_changes:
+        shown = "; ".join(f"{c['key']}: {c['recorded']} -> {c['now']}" for k in kept.kept_changes for c in k["changes"])
+        problems.append((f"went on under a changed config (resume.on_config_change=keep: {shown})", "kept"))
     evaluation: dict[str, Any] = {}
     if (run_dir / "evaluation.json").exists():
         try:
@@ -254,24 +250,14 @@ def _load_one(
     row.update(_canonical({**config, **evaluation}))
     if row["seed"] is None:
         row["seed"] = result.get("seed")
+    solved = result.get("solved") or {}  # absent: a run from before runs recorded it
     row.update(
         {
-            "status": result.get("status"),
-            "final_test_success": result.get("final_test_success"),
-            "best_test_success": result.get("best_test_success"),
+            **{name: result.get(name) for name in RESULT_COLUMNS},
             "objective": (result.get("objective") or {}).get("value"),
             "objective_name": (result.get("objective") or {}).get("name"),
-            "wall_s": result.get("wall_s"),
-            "finished_at": result.get("finished_at"),
-            "env_steps": result.get("env_steps"),
-            "updates": result.get("updates"),
-            "commit": result.get("commit"),
-            # When test success first held the solve threshold (null costs: never; no record:
-            # a run from before runs recorded it).
-            **{
-                f"solved_{k}": (result.get("solved") or {}).get(k)
-                for k in ("threshold", "epoch", "wall_s", "cpu_s", "updates", "env_steps")
-            },
+            # When test success first held the solve threshold (null costs: never).
+            **{f"solved_{name}": solved.get(name) for name in SOLVED_COLUMNS},
             "epochs_done": len(progress),  # one row per finished epoch
             "has_episodes": episodes is not None,
         }
@@ -291,9 +277,10 @@ def load_runs(patterns: Sequence[str | Path], progress_bar: bool = False) -> Run
         raise AnalysisError(f"no run directories under {', '.join(map(str, roots))}")
     rows, progresses, episodes, issues = [], [], [], []
     config_keys: dict[str, None] = {}
+    compose_cache: dict = {}
     for run_id, run_dir in tqdm(pairs, desc="loading runs", disable=not progress_bar):
         try:
-            row, keys, progress, eps, problems = _load_one(run_id, run_dir)
+            row, keys, progress, eps, problems = _load_one(run_id, run_dir, compose_cache)
         except _Skip as skip:
             issues.append({"run": run_id, "path": str(run_dir), "problem": str(skip), "action": "run skipped"})
             continue
@@ -317,27 +304,20 @@ def load_runs(patterns: Sequence[str | Path], progress_bar: bool = False) -> Run
     )
 
 
+# result.json's fields (octosweep.run_files.RunResult) that become columns of `runs` as
+# they are (``epochs`` and ``seed`` also name config keys; ``objective`` is split in two).
+RESULT_COLUMNS = ("status", "final_test_success", "best_test_success", "wall_s", "finished_at", "env_steps",
+                  "updates", "commit", "stop_reason")  # fmt: skip
+SOLVED_COLUMNS = tuple(name for name in SOLVED_FIELDS if name != "patience")
 # The columns of `runs` besides config and eval.* values (those of an empty load).
 _NON_CONFIG = (
     "run",
     "path",
     *CANONICAL_KEYS,
-    "status",
-    "final_test_success",
-    "best_test_success",
+    *RESULT_COLUMNS,
     "objective",
     "objective_name",
-    "wall_s",
-    "finished_at",
-    "env_steps",
-    "updates",
-    "commit",
-    "solved_threshold",
-    "solved_epoch",
-    "solved_wall_s",
-    "solved_cpu_s",
-    "solved_updates",
-    "solved_env_steps",
+    *(f"solved_{name}" for name in SOLVED_COLUMNS),
     "epochs_done",
     "has_episodes",
 )
@@ -385,11 +365,14 @@ def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[st
 def assign_variants(
     runs: pd.DataFrame, by: Sequence[str] | None = None, config_keys: Sequence[str] = ()
 ) -> pd.DataFrame:
-    """runs with a ``variant`` column: the values of ``by`` (default: variant_keys) joined by ' / '."""
+    """runs with a ``variant`` column: the values of ``by`` (default: variant_keys) joined by
+    ' / ', and " +tuned" where a conf/tuned/ file applied to some of the variant's runs (the
+    ``tuned`` column names it per run)."""
     keys = list(by) if by is not None else variant_keys(runs, config_keys)
     if unknown := [k for k in keys if k not in runs.columns]:
         raise AnalysisError(f"unknown variant key(s): {', '.join(unknown)}")
-    if not keys:
-        return runs.assign(variant="all")
-    labels = runs[keys].astype(str).agg(" / ".join, axis=1)
+    labels = runs[keys].astype(str).agg(" / ".join, axis=1) if keys else pd.Series("all", index=runs.index)
+    if "tuned" in runs.columns:  # a preset with a conf/tuned/ file for some of its tasks says so
+        tuned = set(labels[runs["tuned"].notna()])
+        labels = labels.where(~labels.isin(tuned), labels + " +tuned")
     return runs.assign(variant=labels)

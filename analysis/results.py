@@ -16,7 +16,6 @@ of a cell share the goal frame and agent, whatever else varies in it besides the
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -36,6 +35,7 @@ from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.prepare import evaluation_steps, first_episode, short_episodes
 from analysis.stats import THESIS_FINAL_SUCCESS, format_time_to_solve_table, time_to_solve_table
 from envs.options import GoalFrame, names
+from octosweep.provenance import source_commit
 
 GOAL_FRAMES = names(GoalFrame)
 # The order of docs/environments.md, Tasks: easiest first.
@@ -60,7 +60,7 @@ def with_cells(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> pd.DataFr
     varied = runs.groupby("task")[["reward_type", "observation_type"]].nunique().max(axis=1) > 1
     cell = [
         f"{t} {r}/{o}" if varied[t] else t
-        for t, r, o in zip(runs["task"], runs["reward_type"], runs["observation_type"])
+        for t, r, o in zip(runs["task"], runs["reward_type"], runs["observation_type"], strict=True)
     ]
     runs = runs.assign(cell=cell)
     keys = _keys_varying_within_cells(runs, config_keys)
@@ -246,13 +246,6 @@ def write_figures(
     return figures
 
 
-def _git(*args: str) -> str:
-    try:
-        return subprocess.run(["git", *args], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def _budget(runs: pd.DataFrame) -> str:
     done = runs[runs["status"] == "complete"]
 
@@ -314,8 +307,7 @@ def write_results(sweep: str | Path, out: str | Path, command: str, commit: str 
         f"unreadable: `python -m analysis.report` lists them); code at commit {ran_at}.",
         f"- Wall time: {_span(runs)}.",
         f"- Budget per run: {_budget(runs)}.",
-        f"- Page written {datetime.now().astimezone():%Y-%m-%d %H:%M %Z} "
-        f"at commit {_git('rev-parse', '--short', 'HEAD')}.",
+        f"- Page written {datetime.now().astimezone():%Y-%m-%d %H:%M %Z} at commit {source_commit() or 'unknown'}.",
         "",
         "## Final test success",
         "",

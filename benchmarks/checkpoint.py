@@ -1,8 +1,8 @@
 """What a checkpoint costs: size, seconds to write, seconds to read back.
 
-A checkpoint holds each rank's replay buffer as chunk files (octosweep/rundir.py): a save
+A checkpoint holds each rank's replay buffer as chunk files (octosweep/replay_chunks.py): a save
 writes the rows added since the one before, and now and then a snapshot of all of them.
-For Office (``task=office``) at ``+budget=long`` this fills a real buffer of the real env's
+For Office (``task=office``) at ``budget=long`` this fills a real buffer of the real env's
 spaces with what one rank's buffer holds at the run's end (epochs x n_cycles x
 rollouts_per_cycle x T transitions, the newest ``agent.buffer_size`` of them: random values
 of the right types, whole episodes of T steps; sampling speed does not matter here), then
@@ -36,12 +36,12 @@ from gymnasium import spaces
 
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
-from octosweep.replay import FilledHerReplayBuffer
+from octosweep.replay import NStepHerReplayBuffer
 from octosweep.rundir import RunDir
 from octosweep.trainer import Trainer
 
 OUT = Path("reports/bench/checkpoint.json")
-WORKLOAD = ["task=office", "+budget=long"]
+WORKLOAD = ["task=office", "budget=long"]
 EPOCH_CYCLES = (10, 50)  # the epochs whose checkpoint is measured after the snapshot
 MIB = 2**20
 BLOCK = 50_000  # rows filled at a time: the random values' temporaries stay small
@@ -54,7 +54,7 @@ def transitions_stored(cfg) -> int:
     return int(cfg.epochs * protocol.n_cycles * protocol.rollouts_per_cycle * cfg.task.max_episode_steps)
 
 
-def append(buffer: FilledHerReplayBuffer, transitions: int, episode_steps: int, space: spaces.Dict) -> None:
+def append(buffer: NStepHerReplayBuffer, transitions: int, episode_steps: int, space: spaces.Dict) -> None:
     """``transitions`` more random transitions, whole episodes of ``episode_steps`` per env,
     at the buffer's stream position as ``add`` would put them (only the rows that stay)."""
     rng = np.random.default_rng(buffer.added)

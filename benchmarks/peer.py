@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from analysis.stats import solved_quantile
+from octosweep.provenance import source_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "reports" / "bench" / "peer.json"
@@ -495,8 +496,6 @@ def main() -> None:
     todo = [job for job in jobs if (job[0], job[1]["task"], job[1]["seed"]) not in finished]
     if finished:
         print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {finished_log}; running the other {len(todo)}")
-    from octosweep.app import source_commit  # torch, optuna: not in the spawned workers' import
-
     load_before = os.getloadavg()
     commit = source_commit()
     # Waves of --parallel jobs: with 2, the two sides of one seed start and end together.

@@ -6,12 +6,18 @@ import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import CompactHydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from octosweep.config import CONF_DIR, register_schema
 
 register_schema()
+
+
+class JobError(CompactHydraException, ValueError):
+    """A user's mistake in one job of a multirun: Hydra prints it as its one line, where it
+    would print a traceback for any other error."""
 
 
 # An absolute path: Hydra resolves a relative one against the calling module, which differs
@@ -24,9 +30,9 @@ def main(cfg: DictConfig) -> float | None:
         return train_app(cfg)
     except ValueError as error:
         # A user's mistake: one line, not a traceback. In a multirun the job fails on its
-        # own and the sweep goes on.
+        # own (its launcher says what the sweep does next).
         if HydraConfig.get().mode == RunMode.MULTIRUN:
-            raise
+            raise JobError(f"octosweep: error: {error}") from error
         print(f"octosweep: error: {error}", file=sys.stderr)
         sys.exit(2)
 

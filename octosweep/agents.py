@@ -10,11 +10,12 @@ subclasses:
   after every gradient step (``agent.target_update=step`` gives SB3's every step);
 - gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``);
 - optionally (``agent.n_step`` > 1) n-step critic targets, whose rewards the replay buffer
-  relabels step by step with the HER goal (octosweep.replay) and whose next Q is discounted
+  relabels step by step with the HER goal (octosweep.n_step) and whose next Q is discounted
   by gamma ** (steps).
 
 Exploration (``random_eps`` uniformly random actions, Gaussian ``noise_eps``) lives in the
-trainer, which owns the rollouts; the observation normaliser is passed to the replay buffer.
+trainer, which owns the rollouts; the observation normaliser is the replay buffer's too (it
+normalises the batches it samples).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from envs.options import GoalFrame
 from octosweep.config import plain
 from octosweep.distributed import Comm, LocalComm
 from octosweep.normalizer import ObsGoalNormalizer
-from octosweep.replay import FilledHerReplayBuffer
+from octosweep.replay import NStepHerReplayBuffer
 
 # What the networks see, per goal frame. The thesis's agent (OpenAI baselines' HER) feeds
 # its networks the observation and the desired goal only. In the thesis and relative frames
@@ -131,7 +132,7 @@ class HERMixin:
         """``n_batches`` gradient steps on batches sampled (with HER relabelling) from replay."""
         stats = []
         for _ in range(n_batches):
-            batch = self.replay_buffer.sample(batch_size, env=self.normalizer)
+            batch = self.replay_buffer.sample(batch_size)  # normalised by the buffer's normaliser
             stats.append(self.gradient_step(batch))
             if self.targets_every_step:
                 self.update_targets()
@@ -153,7 +154,7 @@ class HERMixin:
         # through (the critic's, in the actor's loss), which nothing reads.
         params = [p for group in module.optimizer.param_groups for p in group["params"]]
         grads = th.autograd.grad(loss, params, allow_unused=True)
-        for param, grad in zip(params, grads):
+        for param, grad in zip(params, grads, strict=True):
             param.grad = grad
         self.comm.allreduce_grads(params)
         module.optimizer.step()
@@ -346,9 +347,13 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         batch_size=cfg.protocol.batch_size,
         tau=1.0 - agent.polyak,
         gamma=gamma,
-        replay_buffer_class=FilledHerReplayBuffer,
+        replay_buffer_class=NStepHerReplayBuffer,
         replay_buffer_kwargs=dict(
-            n_sampled_goal=agent.replay_k, goal_selection_strategy="future", n_step=agent.n_step, gamma=gamma
+            n_sampled_goal=agent.replay_k,
+            goal_selection_strategy="future",
+            n_step=agent.n_step,
+            gamma=gamma,
+            normalizer=normalizer,  # the batches it samples are normalised as the policy's input
         ),
         policy_kwargs=dict(
             net_arch=[agent.hidden_size] * agent.n_hidden,

@@ -12,7 +12,7 @@ import hashlib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Mapping, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -53,6 +53,8 @@ class ObjectiveName(str, Enum):
     last5_mean = "last5_mean"
     auc = "auc"
     time_to_solve = "time_to_solve"
+    # time_to_solve, where an unsolved run scores the cost its test-success curve points to.
+    projected_time_to_solve = "projected_time_to_solve"
 
 
 class CostUnit(str, Enum):
@@ -199,11 +201,21 @@ class BadCheckpoint(str, Enum):
     previous = "previous"  # go back to the set before it (one epoch or a few cycles earlier)
 
 
+class ConfigChange(str, Enum):
+    """What a run directory holding a run of another config does (octosweep.identity)."""
+
+    error = "error"  # stop with one line naming every key that differs
+    restart = "restart"  # move the old run aside and train afresh
+    keep = "keep"  # go on with the run as it is (skip it, or resume it), noting the change
+
+
 @dataclass
 class ResumeConfig:
-    """How a killed or preempted run continues from its checkpoints (octosweep.rundir)."""
+    """How a killed or preempted run continues from its checkpoints (octosweep.rundir), and
+    what a run directory whose run had another config does (octosweep.identity)."""
 
     on_bad_checkpoint: BadCheckpoint = BadCheckpoint.fail
+    on_config_change: ConfigChange = ConfigChange.error
 
 
 @dataclass
@@ -242,9 +254,25 @@ class Config:
     progress_bar: Optional[bool] = None
     # Each epoch's progress row also as TensorBoard scalars (step = env_steps): logger=tensorboard.
     logger: LoggerName = LoggerName.none
+    # The conf/tuned/ file that applied to this agent and task (each sets its own name), or null.
+    tuned: Optional[str] = None
 
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "", hashable: bool = False) -> dict[str, Any]:
+    """A nested mapping as ``{"a.b.c": value}``; ``hashable`` turns lists into tuples."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{name}.", hashable))
+        elif hashable and isinstance(value, list):
+            flat[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        else:
+            flat[name] = value
+    return flat
 
 
 def run_dir_name(override_dirname: str) -> str:
@@ -326,7 +354,7 @@ def validate(cfg: DictConfig) -> None:
         if not ok(value):
             raise ValueError(f"{key} must be {what}, got {value!r}")
     _validate_episode_end(cfg)
-    if cfg.stop.beat_best is not None and plain(cfg.objective.name) != "time_to_solve":
+    if cfg.stop.beat_best is not None and not plain(cfg.objective.name).endswith("time_to_solve"):
         raise ValueError(
             "stop.beat_best needs objective.name=time_to_solve (it compares times to solve), "
             f"got {plain(cfg.objective.name)!r}"

@@ -24,13 +24,10 @@ from omegaconf import DictConfig
 
 from octosweep.environment import SB3VectorEnv, env_kwargs, make_vector_env
 from octosweep.files import atomic_write, write_json
+from octosweep.run_files import EPISODE_COLUMNS
 from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
 from octosweep.trainer import StepRecorder, Trainer, run_rollout
-
-# The columns of episodes.parquet, in order (docs/CONTRACTS.md): the one list of them.
-EPISODE_COLUMNS = ("episode", "t", "x", "y", "z", "ax", "ay", "az", "goal_x", "goal_y", "goal_z",
-                   "dg_x", "dg_y", "dg_z", "collision", "distance", "success")  # fmt: skip
 
 
 class EpisodeRecorder(StepRecorder):

@@ -161,6 +161,8 @@ class SaveJobReturn(Callback):
 
 # Study user attribute that holds the pruner spec (a plain dict, see build_pruner).
 PRUNER_ATTR = "octosweep.pruner"
+# What a pruner step may be: an epoch or a unit of cost (octosweep.config.CostUnit's).
+PRUNER_STEP_UNITS = ("epoch", "wall_s", "cpu_s", "updates", "env_steps")
 # Study user attribute: {"members": [each trial member's overrides], "aggregate": "median" | ...}.
 MEMBERS_ATTR = "octosweep.members"
 
@@ -175,12 +177,17 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
 
     median uses ``n_startup_trials``, ``n_warmup_steps``; hyperband uses ``min_resource``,
     ``max_resource`` (an int or "auto"), ``reduction_factor``; missing keys take Optuna's
-    defaults. Steps are epochs.
+    defaults. Steps are epochs, or ``step_size`` of the cost ``step_unit`` (octosweep.trial).
     """
     import optuna
 
     spec = dict(spec or {"name": "none"})
     name = spec.pop("name", "none")
+    step_unit, step_size = spec.get("step_unit", "epoch"), spec.get("step_size", 1.0)
+    if step_unit not in PRUNER_STEP_UNITS:
+        raise ValueError(f"hydra.sweeper.pruner.step_unit must be one of {PRUNER_STEP_UNITS}, got {step_unit!r}")
+    if not float(step_size) > 0:
+        raise ValueError(f"hydra.sweeper.pruner.step_size must be > 0, got {step_size!r}")
     if name == "none":
         return optuna.pruners.NopPruner()
     if name == "median":

@@ -5,8 +5,10 @@ set of statistics for the observation and one shared by the achieved and desired
 live in the same space). Statistics are sums, so ranks combine them by adding: each rank
 keeps what it has seen since the last :meth:`sync` apart and all ranks add everybody's.
 
-It is handed to SB3's replay buffer as its ``env`` argument, which only calls
-``normalize_obs`` and ``normalize_reward``.
+The agent normalises its policy's input with it, and the replay buffer its batches: the
+buffer is made with it (``normalizer`` in SB3's ``replay_buffer_kwargs``, octosweep/agents.py)
+and calls ``normalize_obs`` and ``normalize_reward``, the methods of SB3's ``VecNormalize``
+that SB3's buffers call.
 """
 
 from __future__ import annotations
@@ -123,7 +125,7 @@ class ObsGoalNormalizer:
         stats = self._flat_stats.get(keys)
         if stats is None:
             pairs = [self._mean_inv_std["observation" if key == "observation" else "goal"] for key in keys]
-            stats = self._flat_stats[keys] = tuple(np.concatenate(column) for column in zip(*pairs))
+            stats = self._flat_stats[keys] = tuple(np.concatenate(column) for column in zip(*pairs, strict=True))
         mean, inv_std = stats
         np.maximum(raw, -self.obs_clip, out=raw)
         np.minimum(raw, self.obs_clip, out=raw)

@@ -23,7 +23,6 @@ from typing import Any, Mapping, Sequence
 
 import optuna
 
-from octosweep.aggregate import aggregate
 from octosweep.jobs import (
     MEMBERS_ATTR,
     PRUNER_ATTR,
@@ -33,6 +32,9 @@ from octosweep.jobs import (
     build_pruner,
     member_attr,
 )
+from octosweep.member_aggregate import aggregate
+from octosweep.objective import cost
+from octosweep.run_files import EpochRecord
 from octosweep.storage import open_storage
 
 # Trial system attribute: the epoch at which the pruner cut the trial.
@@ -50,9 +52,12 @@ class TrialReporter:
         member: int,
         n_members: int,
         how: str = "median",
+        step_unit: str = "epoch",
+        step_size: float = 1.0,
     ) -> None:
         self.trial = trial
         self.member, self.n_members, self.how = int(member), int(n_members), how
+        self.step_unit, self.step_size = step_unit, float(step_size)
         self._storage = storage  # the trial's own: members publish through system attributes
         self._values: list[float] = []
 
@@ -74,12 +79,33 @@ class TrialReporter:
             self.trial._trial_id, member_attr(self.member), {"values": self._values, "done": bool(done)}
         )
 
+    def curve(self, records: Sequence[EpochRecord]) -> list[float]:
+        """The member's value at each pruner step its epochs have completed: each epoch's
+        test success, or, with a cost as the step, the test success of the last epoch that
+        ended within k x step_size at step k (0 before the first)."""
+        if self.step_unit == "epoch":
+            return [r.test_success for r in records]
+        if not records:
+            return []
+        values, last = [], -1
+        for k in range(1, int(cost(records[-1], self.step_unit) // self.step_size) + 1):
+            while last + 1 < len(records) and cost(records[last + 1], self.step_unit) <= k * self.step_size:
+                last += 1
+            values.append(records[last].test_success if last >= 0 else 0.0)
+        return values
+
+    def report_records(self, records: Sequence[EpochRecord]) -> None:
+        """Report every step that the newest of ``records`` completed (:meth:`report`)."""
+        values = self.curve(records)
+        for step in range(len(self._values) + 1, len(values) + 1):
+            self.report(step, values[step - 1])
+
     def finish(self) -> None:
         """This member's run has ended: its last value stands for it at every later epoch."""
         self.publish(self._values, done=True)
 
     def report(self, epoch: int, value: float) -> None:
-        """Record ``value`` as this member's test success at ``epoch`` (1, 2, ...); raise
+        """Record ``value`` as this member's test success at step ``epoch`` (1, 2, ...); raise
         ``optuna.TrialPruned`` if the pruner cuts the trial, now or earlier through another member.
 
         A NaN is recorded as such (the pruner treats it as the worst value) rather than
@@ -131,9 +157,11 @@ def open_trial(trial_cfg: Mapping[str, Any] | None) -> TrialReporter | None:
     trial_id = storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(name), number)
     study = optuna.load_study(study_name=name, storage=storage)
     study.pruner = build_pruner(study.user_attrs.get(PRUNER_ATTR))
+    spec = study.user_attrs.get(PRUNER_ATTR) or {}
+    steps = {"step_unit": spec.get("step_unit", "epoch"), "step_size": spec.get("step_size", 1.0)}
     members = study.user_attrs.get(MEMBERS_ATTR) or {"members": [""], "aggregate": "median"}
     member = trial_cfg.get("member")
     trial = optuna.trial.Trial(study, trial_id)
     if member is None:
-        return TrialReporter(trial, storage, 0, 1, members["aggregate"])
-    return TrialReporter(trial, storage, int(member), len(members["members"]), members["aggregate"])
+        return TrialReporter(trial, storage, 0, 1, members["aggregate"], **steps)
+    return TrialReporter(trial, storage, int(member), len(members["members"]), members["aggregate"], **steps)

@@ -62,9 +62,9 @@ def test_targets_move_once_per_cycle_by_polyak():
     agent = trainer.agent
     before = [p.clone() for p in agent.critic_target.parameters()]
     agent.train_batches(3, 16)
-    assert all(th.equal(a, b) for a, b in zip(before, agent.critic_target.parameters()))
+    assert all(th.equal(a, b) for a, b in zip(before, agent.critic_target.parameters(), strict=True))
     agent.end_cycle()
-    for old, new, main in zip(before, agent.critic_target.parameters(), agent.critic.parameters()):
+    for old, new, main in zip(before, agent.critic_target.parameters(), agent.critic.parameters(), strict=True):
         assert th.allclose(new, 0.9 * old + 0.1 * main, atol=1e-6)
 
 
@@ -73,11 +73,11 @@ def test_targets_move_after_every_step_with_target_update_step():
     agent = trainer.agent
     before = [p.clone() for p in agent.critic_target.parameters()]
     agent.train_batches(1, 16)
-    for old, new, main in zip(before, agent.critic_target.parameters(), agent.critic.parameters()):
+    for old, new, main in zip(before, agent.critic_target.parameters(), agent.critic.parameters(), strict=True):
         assert th.allclose(new, 0.9 * old + 0.1 * main, atol=1e-6)
     after_step = [p.clone() for p in agent.critic_target.parameters()]
     agent.end_cycle()  # the steps did it: the cycle's end adds nothing
-    assert all(th.equal(a, b) for a, b in zip(after_step, agent.critic_target.parameters()))
+    assert all(th.equal(a, b) for a, b in zip(after_step, agent.critic_target.parameters(), strict=True))
 
 
 def test_activation_and_raw_observations_are_settings():
@@ -121,6 +121,27 @@ def test_blind_task_trains():
     # WallBlind has visual range 0: an empty observation the normaliser and networks must take.
     trainer = filled(make_trainer("task=wall_blind", "task.max_episode_steps=5"))
     assert trainer.train_env.observation_space["observation"].shape == (0,)
+    agent = trainer.agent
+    data = batch(trainer)
+
+    def weights() -> list[th.Tensor]:
+        return [*agent.critic.parameters(), *agent.actor.parameters()]
+
+    before = [p.clone() for p in weights()]
+    # The first step (Adam's first moves each weight against its gradient's sign) returns the
+    # critic's loss before it and the actor's on the stepped critic before the actor moved.
+    stepped = agent.gradient_step(data)
+    assert all(not th.equal(a, b) for a, b in zip(before, weights(), strict=True))
+    # The same losses on the same batch after the step, with nothing moving (the targets stay
+    # until the cycle ends): both went down.
+    lrs = [(group, group["lr"]) for module in (agent.critic, agent.actor) for group in module.optimizer.param_groups]
+    for group, _ in lrs:
+        group["lr"] = 0.0
+    after = agent.gradient_step(data)
+    assert after.critic_loss < stepped.critic_loss
+    assert after.actor_loss < stepped.actor_loss
+    for group, lr in lrs:
+        group["lr"] = lr
     assert np.isfinite(trainer.run_epoch().critic_loss)
 
 
@@ -132,22 +153,3 @@ def test_networks_see_the_achieved_goal_only_where_it_is_the_position(frame, see
     moved["achieved_goal"] += 1.0
     changed = not np.allclose(trainer.agent.act(obs, True), trainer.agent.act(moved, True))
     assert changed == sees_achieved
-
-
-class _PruningReporter:
-    """Stands in for an Optuna trial whose pruner says stop after every epoch."""
-
-    def report(self, epoch: int, value: float) -> None:
-        import optuna
-
-        raise optuna.TrialPruned(f"pruned at {epoch}")
-
-
-def test_a_pruned_verdict_stops_the_run_only_before_its_last_epoch():
-    from octosweep.app import pruned_by_trial
-    from octosweep.rundir import EpochRecord
-
-    record = EpochRecord(3, 0, 0, 0.0, 0.1, -2.0, 0.0, 0.0, 0.0, 1.0, 1.0)
-    assert pruned_by_trial(_PruningReporter(), record, LocalComm(), last=False)
-    assert not pruned_by_trial(_PruningReporter(), record, LocalComm(), last=True)
-    assert not pruned_by_trial(None, record, LocalComm(), last=False)

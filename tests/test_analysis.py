@@ -21,7 +21,7 @@ from analysis.load import AnalysisError, assign_variants, load_runs, task_family
 from analysis.metrics import METRICS, aggregate_metrics, plot_step_metrics, step_metrics
 from analysis.report import build_report, main
 from analysis.stats import iqm, stratified_bootstrap_iqm, success_table
-from octosweep.evaluate import EPISODE_COLUMNS
+from octosweep.run_files import EPISODE_COLUMNS
 
 PROGRESS_COLUMNS = [
     "epoch",
@@ -181,7 +181,7 @@ def sweep(tmp_path: Path) -> Path:
 def test_load_lists_and_skips_bad_runs(sweep: Path) -> None:
     runset = load_runs([sweep])
     assert len(runset.runs) == 12
-    skipped = dict(zip(runset.issues["run"], runset.issues["problem"]))
+    skipped = dict(zip(runset.issues["run"], runset.issues["problem"], strict=True))
     assert set(skipped) == {"running", "broken_result", "bad_progress", "killed_early"}
     assert "no result.json" in skipped["running"] and "unreadable" in skipped["broken_result"]
     assert "lacks epoch, test_success" in skipped["bad_progress"]
@@ -298,7 +298,7 @@ def test_interquartile_mean_is_scipys_trim_mean() -> None:
     # same values, to the bit, for every size (odd sizes cut int(0.25 n) at each end) and axis.
     from scipy.stats import trim_mean
 
-    from octosweep.aggregate import interquartile_mean
+    from octosweep.member_aggregate import interquartile_mean
 
     rng = np.random.default_rng(0)
     for n in range(1, 23):
@@ -344,7 +344,7 @@ def test_step_metrics_by_hand() -> None:
     assert list(frame["collisions"]) == [0, 0, 1, 1]
     agg = aggregate_metrics(frame.reset_index().assign(variant="v"))
     fig = plot_step_metrics(agg, "test")
-    lines = {metric: ax.get_lines()[0].get_ydata() for metric, ax in zip(METRICS, fig.axes)}
+    lines = {metric: ax.get_lines()[0].get_ydata() for metric, ax in zip(METRICS, fig.axes, strict=True)}
     np.testing.assert_allclose(lines["cosine"], [0.0, 0.5])  # medians of (1, -1) and (0, 1)
     np.testing.assert_allclose(lines["magnitude"], [1.0, 0.75])
     np.testing.assert_allclose(lines["collisions"], [0.5, 0.5])

@@ -6,11 +6,13 @@ one-line error naming it, or, when asked for, the run goes back to the set befor
 from __future__ import annotations
 
 import io
+import os
 import struct
+import threading
 import time
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
@@ -19,9 +21,11 @@ import torch as th
 from conftest import TINY, run_app, run_job
 from test_resume import signal_after_rollouts
 
+from octosweep.checkpoint import CheckpointFiles, point_of
+from octosweep.checkpoint_set import CheckpointSet
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
-from octosweep.rundir import CHECKPOINT_FORMAT, CheckpointError, RunDir, read_checkpoint
+from octosweep.rundir import CHECKPOINT_FORMAT, CheckpointError, RunDir, RunDirInUse, read_checkpoint
 from octosweep.trainer import Trainer
 
 
@@ -33,7 +37,7 @@ def assert_same(a: Any, b: Any, where: str = "state") -> None:
             assert_same(a[key], b[key], f"{where}.{key}")
     elif isinstance(a, (list, tuple)):
         assert isinstance(b, (list, tuple)) and len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert_same(x, y, f"{where}[{i}]")
     elif isinstance(a, th.Tensor):
         assert th.equal(a, b), where
@@ -234,3 +238,179 @@ def size_of(state: dict[str, Any]) -> int:
     buffer = io.BytesIO()
     th.save(state, buffer)
     return len(buffer.getvalue())
+
+
+# --- the checkpoint set alone (octosweep.checkpoint_set): two ranks as two threads ----------
+
+
+class ThreadComm:
+    """Rank ``rank`` of ``size`` threads: the barrier and sum that a checkpoint set calls."""
+
+    def __init__(self, rank: int, size: int, barrier: threading.Barrier, board: list) -> None:
+        self.rank, self.size, self._barrier, self._board = rank, size, barrier, board
+
+    def barrier(self) -> None:
+        self._barrier.wait(timeout=30)
+
+    def allreduce_sum(self, array: np.ndarray) -> np.ndarray:
+        self._board[self.rank] = np.asarray(array)
+        self.barrier()
+        total = np.sum(self._board, axis=0)
+        self.barrier()  # every rank has read the board before it is written again
+        return total
+
+
+def on_ranks(work: Callable[[ThreadComm], Any], size: int = 2) -> list[Any]:
+    """``work(comm)`` on ``size`` ranks at once; each rank's result, or the exception it
+    raised (a rank that fails breaks the barrier the others wait at, as an MPI abort would)."""
+    barrier, board = threading.Barrier(size), [None] * size
+    results: list[Any] = [None] * size
+
+    def run(rank: int) -> None:
+        try:
+            results[rank] = work(ThreadComm(rank, size, barrier, board))
+        except Exception as error:  # noqa: BLE001  (handed to the test)
+            results[rank] = error
+            barrier.abort()
+
+    threads = [threading.Thread(target=run, args=(rank,)) for rank in range(size)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return results
+
+
+ROWS = 10  # the fake replay buffer's rows (one env)
+
+
+def fake_state(epoch: int, rank: int) -> dict[str, Any]:
+    """A rank's state after ``epoch`` epochs: a value, and a buffer of 2 rows per epoch in
+    the layout of octosweep.replay_chunks.replay_state (rows never wrap here)."""
+    added = 2 * epoch
+    actions = np.arange(ROWS, dtype=np.float32).reshape(ROWS, 1) + 100 * rank
+    ep_start = np.zeros((ROWS, 1), dtype=np.int64)
+    ep_length = np.where(np.arange(ROWS) < added, 2, 0).reshape(ROWS, 1).astype(np.int64)
+    columns = {"actions": actions, "ep_start": ep_start, "ep_length": ep_length}
+    snapshot = {
+        "since": 0,
+        "until": added,
+        "segments": [{"start": 0, "columns": {k: th.from_numpy(v[:added]) for k, v in columns.items()}}],
+        "patch": {"rows": th.zeros(0, dtype=th.int64), "ep_start": th.zeros((0, 1), dtype=th.int64),
+                  "ep_length": th.zeros((0, 1), dtype=th.int64)},
+    }  # fmt: skip
+    replay = {"buffer_size": ROWS, "n_envs": 1, "pos": added, "full": False, "added": added, "chunks": [snapshot]}
+    return {"epoch": epoch, "cycle": 0, "value": th.tensor([epoch + 10.0 * rank]), "replay": replay}
+
+
+def test_a_set_is_committed_by_rank_0s_file_after_every_other_ranks(tmp_path):
+    files = CheckpointFiles(tmp_path / "checkpoints")
+    sets = [CheckpointSet(files), CheckpointSet(files)]  # one per rank, kept over the saves
+    seen_at_commit = []
+
+    def save(epoch: int) -> Callable[[ThreadComm], None]:
+        def work(comm: ThreadComm) -> None:
+            def committed() -> None:  # rank 0, its head just written: rank 1's file is there
+                seen_at_commit.append((files.rank(1, (epoch, 0)).exists(), point_of(read_checkpoint(files.head))))
+
+            sets[comm.rank].save(fake_state(epoch, comm.rank), comm, on_commit=committed)
+
+        return work
+
+    for epoch in (1, 2, 3):
+        assert on_ranks(save(epoch)) == [None, None]
+    assert seen_at_commit == [(True, (1, 0)), (True, (2, 0)), (True, (3, 0))]
+    assert point_of(read_checkpoint(files.previous)) == (2, 0)
+    # Each rank keeps its files of the two newest sets, and the replay chunks they list.
+    assert sorted(p.name for p in files.rank_files()) == ["rank1.epoch2.cycle0.pt", "rank1.epoch3.cycle0.pt"]
+    assert read_checkpoint(files.head)["replay"]["chunks"] == [(0, 2), (2, 4), (4, 6)]
+    assert sorted(p.name for p in files.replay_chunks()) == [
+        f"rank{r}.rows{a}-{b}.pt" for r in (0, 1) for a, b in [(0, 2), (2, 4), (4, 6)]
+    ]
+    head = read_checkpoint(files.head)
+    assert (head["rank"], head["ranks"], head["format"]) == (0, 2, CHECKPOINT_FORMAT)
+
+    # Resumed by fresh processes: every rank its own state of the newest set, buffer whole.
+    def resume(comm: ThreadComm) -> dict[str, Any]:
+        loaded = {}
+        assert CheckpointSet(files).resume(loaded.update, comm)
+        return loaded
+
+    for rank, state in enumerate(on_ranks(resume)):
+        assert point_of(state) == (3, 0) and state["value"].item() == 3 + 10 * rank
+        chunks = state["replay"]["chunks"]
+        assert [(c["since"], c["until"]) for c in chunks] == [(0, 2), (2, 4), (4, 6)]
+        assert th.cat([s["columns"]["actions"] for c in chunks for s in c["segments"]]).flatten().tolist() == [
+            float(i + 100 * rank) for i in range(6)
+        ]
+
+    CheckpointSet(files).drop_previous()  # the run finished: only the newest set stays
+    assert not files.previous.exists() and [p.name for p in files.rank_files()] == ["rank1.epoch3.cycle0.pt"]
+    assert len(files.replay_chunks()) == 6  # the newest set lists them all
+
+
+class Killed(Exception):
+    """A process's end, in the middle of a save."""
+
+
+def test_a_save_killed_before_its_commit_leaves_the_set_before(tmp_path, monkeypatch):
+    files = CheckpointFiles(tmp_path / "checkpoints")
+    sets = [CheckpointSet(files), CheckpointSet(files)]
+    assert on_ranks(lambda comm: sets[comm.rank].save(fake_state(1, comm.rank), comm)) == [None, None]
+
+    from octosweep import checkpoint_set
+
+    write = checkpoint_set.write_checkpoint
+
+    def killed_at_the_head(path: Path, state: dict[str, Any]) -> None:
+        if path == files.head:
+            raise Killed  # rank 0 dies once every other rank's file of the point is written
+        write(path, state)
+
+    monkeypatch.setattr(checkpoint_set, "write_checkpoint", killed_at_the_head)
+    rank0, rank1 = on_ranks(lambda comm: sets[comm.rank].save(fake_state(2, comm.rank), comm))
+    monkeypatch.undo()
+    assert isinstance(rank0, Killed) and isinstance(rank1, threading.BrokenBarrierError)
+    assert files.rank(1, (2, 0)).exists() and not files.head.exists()
+    assert point_of(read_checkpoint(files.previous)) == (1, 0) and files.rank(1, (1, 0)).exists()
+
+    def resume(comm: ThreadComm) -> dict[str, Any]:
+        loaded = {}
+        assert CheckpointSet(files).resume(loaded.update, comm)
+        return loaded
+
+    # The head went before the kill (rotated to previous.pt): the set before is resumed.
+    assert [point_of(state) for state in on_ranks(resume)] == [(1, 0), (1, 0)]
+
+
+def test_a_bad_file_of_another_rank_stops_every_rank_or_falls_back_to_the_set_before(tmp_path):
+    files = CheckpointFiles(tmp_path / "checkpoints")
+    sets = [CheckpointSet(files), CheckpointSet(files)]
+    for epoch in (1, 2):
+        assert on_ranks(lambda comm, e=epoch: sets[comm.rank].save(fake_state(e, comm.rank), comm)) == [None, None]
+    truncate(files.rank(1, (2, 0)))
+
+    def resume(fall_back: bool) -> Callable[[ThreadComm], Any]:
+        def work(comm: ThreadComm) -> Any:
+            loaded: dict[str, Any] = {}
+            CheckpointSet(files).resume(loaded.update, comm, fall_back=fall_back)
+            return point_of(loaded)
+
+        return work
+
+    rank0, rank1 = on_ranks(resume(fall_back=False))
+    assert isinstance(rank1, CheckpointError) and str(rank1).startswith(f"{files.rank(1, (2, 0))}: truncated")
+    assert isinstance(rank0, threading.BrokenBarrierError)  # waited for the abort that rank 1's error is
+    assert on_ranks(resume(fall_back=True)) == [(1, 0), (1, 0)]
+    assert (files.directory / "last.pt.bad").exists() and not files.head.exists()
+
+
+def test_a_run_dir_is_held_by_one_process_at_a_time(tmp_path):
+    run_dir = RunDir(tmp_path / "run")
+    with run_dir.hold():
+        with pytest.raises(RunDirInUse, match=f"is in use by pid {os.getpid()} "):
+            with RunDir(tmp_path / "run").hold():  # another open file: flock refuses it too
+                pass
+    with run_dir.hold():  # let go of at the end: taken again
+        assert (run_dir.path / ".lock").read_text().startswith(f"pid {os.getpid()} ")
+    assert (run_dir.path / ".lock").read_text() == ""

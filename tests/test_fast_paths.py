@@ -12,6 +12,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
+from octosweep.n_step import NStepReturns
 from octosweep.normalizer import ObsGoalNormalizer
 from octosweep.trainer import Trainer
 
@@ -44,15 +45,69 @@ def test_sample_is_sb3s_sample(replay_k: int, rollouts: int, full: bool) -> None
     trainer = filled(rollouts, f"agent.replay_k={replay_k}")
     buffer = trainer.agent.replay_buffer
     assert buffer.full == full
-    for env in (trainer.normalizer, None):
+    for normalizer in (trainer.normalizer, None):  # the buffer's own; raw values
+        buffer.normalizer = normalizer
         for seed in range(3):
             np.random.seed(seed)
-            ours = buffer.sample(32, env=env)
+            ours = buffer.sample(32)
             ours_rng = np.random.get_state()[1].copy()
             np.random.seed(seed)
-            theirs = buffer._sb3_sample(32, env=env)
+            theirs = buffer._sb3_sample(32)
             assert_same_batch(ours, theirs)
             assert np.array_equal(ours_rng, np.random.get_state()[1])  # the same draws, no more
+
+
+def test_the_buffer_normalises_its_batches_with_the_agents_normaliser() -> None:
+    trainer = filled(2)
+    buffer = trainer.agent.replay_buffer
+    assert buffer.normalizer is trainer.normalizer  # given explicitly (replay_buffer_kwargs)
+    np.random.seed(0)
+    ours = buffer.sample(32)
+    np.random.seed(0)
+    assert_same_batch(ours, buffer.sample(32, env=trainer.normalizer))  # SB3's argument, where given
+    buffer.normalizer = None
+    np.random.seed(0)
+    raw = buffer.sample(32)
+    for key, value in raw.observations.items():
+        expected = trainer.normalizer.normalize(key, value.numpy())
+        assert np.array_equal(ours.observations[key].numpy(), expected), key
+        assert not np.array_equal(value.numpy(), expected), key
+    assert th.equal(ours.rewards, raw.rewards)
+
+
+def test_n_step_returns_alone() -> None:
+    """NStepReturns on a hand-made buffer of 5 rows, 2 envs: env 0 holds an episode that
+    wraps (rows 3, 4, 0, 1) and one of a step (row 2); env 1 one episode of all 5 rows."""
+    n, gamma = 3, 0.5
+    ep_start = np.array([[3, 0], [3, 0], [2, 0], [3, 0], [3, 0]])
+    ep_length = np.array([[4, 5], [4, 5], [1, 5], [4, 5], [4, 5]])
+    rewards = -np.arange(10, dtype=np.float32).reshape(5, 2) / 10  # row r, env e: -(2r + e) / 10
+    achieved = np.arange(10, dtype=np.float64).reshape(5, 2, 1)
+    returns = NStepReturns(n, gamma)
+    rows, envs = np.array([3, 0, 2, 4, 1, 3]), np.array([0, 0, 0, 0, 1, 1])
+    window = returns.windows(rows, envs, ep_start, ep_length)
+    # Steps: the window is cut at its episode's end (row 1 for env 0's wrapping one).
+    assert window.steps.tolist() == [3, 2, 1, 3, 3, 2]
+    assert window.last.tolist() == [0, 1, 2, 1, 3, 4]
+    assert window.rows[0].tolist() == [3, 4, 0] and window.rows[3].tolist() == [4, 0, 1]
+
+    goals = np.array([[7.0], [1.0]])  # the last two transitions are relabelled
+
+    def reward(at: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return -np.abs(at - goal).sum(axis=1).astype(np.float32)
+
+    total, discounts = returns.returns(window, envs, rewards, achieved, 4, goals, reward)
+    expected = []
+    for i, (row, env) in enumerate(zip(rows, envs, strict=True)):
+        value = 0.0
+        for k in range(int(window.steps[i])):
+            r = (row + k) % 5
+            step = rewards[r, env] if i < 4 else -abs(achieved[r, env, 0] - goals[i - 4, 0])
+            value += gamma**k * step
+        expected.append(value)
+    np.testing.assert_allclose(total, expected, rtol=1e-6)
+    assert total.dtype == discounts.dtype == np.float32
+    assert discounts.tolist() == [gamma**s for s in window.steps]
 
 
 @pytest.mark.parametrize("rollouts", [2, 6])  # 6: the buffer has wrapped, mid-episode
@@ -60,8 +115,9 @@ def test_n_step_returns_walk_each_episode(rollouts: int) -> None:
     n = 3
     trainer = filled(rollouts, f"agent.n_step={n}")
     buffer, env = trainer.agent.replay_buffer, trainer.train_env
+    buffer.normalizer = None  # raw values, to compare with the buffer's
     np.random.seed(0)
-    batch = buffer.sample(64, env=None)
+    batch = buffer.sample(64)
     # The same draws again: which transitions (real ones first) and which HER goals.
     np.random.seed(0)
     sampled = np.random.choice(buffer.valid_indices(), size=64, replace=True)
@@ -70,7 +126,7 @@ def test_n_step_returns_walk_each_episode(rollouts: int) -> None:
     rows, envs = np.divmod(np.concatenate([sampled[n_virtual:], sampled[:n_virtual]]), buffer.n_envs)
     goals = buffer._sample_goals(rows[n_real:], envs[n_real:])
     seen_steps, seen_rewards = set(), set()
-    for i, (row, e) in enumerate(zip(rows, envs)):
+    for i, (row, e) in enumerate(zip(rows, envs, strict=True)):
         goal = batch.observations["desired_goal"][i].numpy()
         if i >= n_real:
             assert np.array_equal(goal, goals[i - n_real])
@@ -185,14 +241,14 @@ def test_gradient_step_is_sb3_modules_step(algo: str, n_step: int) -> None:
     twin.load_state_dict(trainer.state_dict())
     reference = twin.agent
     for step in range(4):
-        batch = ours.replay_buffer.sample(16, env=trainer.normalizer)
+        batch = ours.replay_buffer.sample(16)
         th.manual_seed(step)  # TD3's target noise
         stats = ours.gradient_step(batch)
         th.manual_seed(step)
         expected = sb3_gradient_step(reference, batch)
         np.testing.assert_array_equal([stats.critic_loss, stats.actor_loss, stats.mean_q], expected)
         for name, net in ours.networks.items():
-            for a, b in zip(net.parameters(), reference.networks[name].parameters()):
+            for a, b in zip(net.parameters(), reference.networks[name].parameters(), strict=True):
                 assert th.equal(a, b), name
         for a, b in ((ours.actor, reference.actor), (ours.critic, reference.critic)):
             sa, sb = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]

@@ -14,9 +14,13 @@ import pandas as pd
 import pytest
 from conftest import TINY, run_job
 
+from octosweep.agents import UpdateStats
+from octosweep.distributed import LocalComm
 from octosweep.preemption import REQUEUE_EXIT_CODE
+from octosweep.rollout import RolloutResult
+from octosweep.run_files import EpochRecord
 from octosweep.rundir import RunDir, point_of, read_checkpoint
-from octosweep.trainer import Trainer
+from octosweep.trainer import EpochTally, Trainer
 
 EPOCHS = 3
 N_CYCLES = 3  # a stop inside an epoch has cycles on both sides of it
@@ -147,3 +151,23 @@ def test_a_handler_installed_before_is_called_after_the_checkpoint(tmp_path, mon
         signal.signal(signal.SIGUSR2, previous)
     assert seen == [(signal.SIGUSR2, (0, 2))]  # once, with the checkpoint already written
     assert stopped.value.code == REQUEUE_EXIT_CODE
+
+
+def test_the_epoch_so_far_is_checkpointed_and_averaged_into_its_row():
+    stats = [UpdateStats(critic_loss=0.5, actor_loss=float("nan"), mean_q=-1.0), UpdateStats(0.25, 0.2, -2.0)]
+    tally = EpochTally.from_state_dict(EpochTally([1.0, 0.0, 1.0, 1.0], stats).state_dict())  # a resume's
+    test = RolloutResult(successes=[1.0, 0.0], returns=[-1.0, -3.0])
+    record = tally.record(LocalComm(), test, epoch=2, env_steps=40, updates=8, wall_s=1.23456, cpu_s=2.0)
+    assert record == EpochRecord(
+        epoch=2,
+        env_steps=40,
+        updates=8,
+        train_success=0.75,
+        test_success=0.5,
+        test_mean_return=-2.0,
+        actor_loss=0.2,  # TD3's skipped actor steps (NaN) left out
+        critic_loss=0.375,
+        mean_q=-1.5,
+        wall_s=1.235,
+        cpu_s=2.0,
+    )

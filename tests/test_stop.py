@@ -11,7 +11,7 @@ import pytest
 from conftest import TINY, run_job
 
 from octosweep.objective import Solved, objective, solved_at, time_to_solve
-from octosweep.rundir import EpochRecord
+from octosweep.run_files import EpochRecord
 
 
 def records(*success: float) -> list[EpochRecord]:
@@ -147,8 +147,8 @@ def test_a_run_ends_unsolved_at_its_cost_limit_and_scores_the_whole_budget(tmp_p
 def test_beat_best_ends_a_run_that_can_no_longer_beat_the_best_trial(tmp_path):
     import optuna
 
-    from octosweep.app import stop_reason
     from octosweep.distributed import LocalComm
+    from octosweep.stopping import Stopper
     from octosweep.trial import open_trial
 
     url = f"sqlite:///{tmp_path / 'study.db'}"
@@ -157,6 +157,11 @@ def test_beat_best_ends_a_run_that_can_no_longer_beat_the_best_trial(tmp_path):
     cfg = compose_stop_cfg("stop.beat_best=1.5", "objective.name=time_to_solve", "objective.unit=updates")
     reporter = open_trial(job)
     assert reporter is not None and reporter.best_value() is None
+
+    def stop_reason(cfg, records, reporter, comm):
+        reason = Stopper(cfg, comm, reporter).at_start(records)
+        return None if reason is None else reason.value
+
     assert stop_reason(cfg, records(0.0, 0.0), reporter, LocalComm()) is None  # no best trial yet
     study.add_trial(optuna.trial.create_trial(value=-12.0))  # solved in 12 updates (median of its seeds)
     assert reporter.best_value() == -12.0
@@ -185,3 +190,30 @@ def compose_stop_cfg(*overrides: str):
     register_schema()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("config", overrides=list(overrides))
+
+
+def test_projected_time_to_solve_ranks_hand_made_curves_as_a_person_would():
+    from octosweep.objective import projected_time_to_solve
+
+    # Ten epochs of 10 updates each, a budget of 100 updates; solved at 0.9.
+    curves = {
+        "solved at epoch 3": (0.2, 0.5, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9),
+        "solved at epoch 9": (0.0, 0.0, 0.1, 0.2, 0.3, 0.5, 0.6, 0.8, 0.9, 0.9),
+        "at 0.8 and rising fast": (0.0, 0.0, 0.0, 0.0, 0.0, 0.2, 0.4, 0.5, 0.7, 0.8),
+        "at 0.8 and rising slowly": (0.0, 0.3, 0.5, 0.6, 0.7, 0.72, 0.74, 0.76, 0.78, 0.8),
+        "stuck at 0.8": (0.8,) * 10,
+        "fell back to 0.5": (0.5, 0.6, 0.7, 0.8, 0.8, 0.7, 0.6, 0.5, 0.5, 0.5),
+        "stuck at 0.3": (0.3,) * 10,
+        "never moved": (0.0,) * 10,
+    }
+
+    def score(success):
+        return projected_time_to_solve(records(*success), 0.9, 1, "updates", 2.0, budget=100)
+
+    scores = {name: score(curve) for name, curve in curves.items()}
+    assert list(sorted(scores, key=scores.get, reverse=True)) == list(curves)
+    assert scores["solved at epoch 3"] == -30 and scores["never moved"] == -200
+    assert all(scores[name] <= -100 for name in list(curves)[2:])  # every unsolved run below every solved one
+    # time_to_solve ranks the two runs at 0.8 like the one stuck there: all three the same.
+    flat = {name: time_to_solve(records(*curves[name]), 0.9, 1, "updates", 2.0, budget=100) for name in curves}
+    assert flat["at 0.8 and rising fast"] == flat["stuck at 0.8"] == flat["at 0.8 and rising slowly"]

@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 from conftest import ROOT, app_env, run_app, run_command
 
-from octosweep.evaluate import EPISODE_COLUMNS
-from octosweep.rundir import PROGRESS_COLUMNS, read_checkpoint
+from octosweep.run_files import EPISODE_COLUMNS, PROGRESS_COLUMNS
+from octosweep.rundir import read_checkpoint
 
 
 def test_run_directory_holds_everything(tmp_path, tiny):
@@ -175,7 +175,7 @@ def test_evaluate_command_on_a_finished_run(tmp_path, tiny):
 
 
 def test_source_commit_is_dirty_only_for_what_a_run_uses(tmp_path):
-    from octosweep.app import source_commit
+    from octosweep.provenance import source_commit
 
     def git(*args: str) -> str:
         return subprocess.run(

@@ -1,0 +1,131 @@
+"""Each stop rule alone, and the one Stopper that asks them (octosweep.stopping)."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+from test_stop import compose_stop_cfg, records
+
+from octosweep.distributed import LocalComm
+from octosweep.monitors import EpochLog, ProgressBar
+from octosweep.stopping import BeatBest, CostBudget, EpochLimit, SolvedRule, Stopper, StopReason, TrialPruning
+
+
+class FakeTrial:
+    """A trial reporter whose study's best value is ``best``."""
+
+    def __init__(self, best: float | None = None) -> None:
+        self.best = best
+
+    def best_value(self) -> float | None:
+        return self.best
+
+
+def test_epoch_limit_and_solved_rule():
+    assert not EpochLimit(3).met([]) and not EpochLimit(3).met(records(0, 0))
+    assert EpochLimit(3).met(records(0, 0, 0))
+    assert SolvedRule(0.9, 2).met(records(0.9, 0.95)) and not SolvedRule(0.9, 2).met(records(0.9, 0.5))
+    assert not SolvedRule(None, 1).met(records(1.0))
+
+
+def test_cost_budget_counts_in_its_unit():
+    assert CostBudget(20, "updates").met(records(0, 0)) and not CostBudget(21, "updates").met(records(0, 0))
+    assert CostBudget(2.4, "cpu_s").met(records(0, 0)) and not CostBudget(None, "cpu_s").met(records(0) * 9)
+
+
+def test_beat_best_compares_with_the_best_trials_time_to_solve():
+    assert not BeatBest(1.5, "updates", FakeTrial(best=None)).met(records(0) * 5)
+    assert not BeatBest(1.5, "updates", FakeTrial(best=-14.0)).met(records(0, 0))  # 20 < 21
+    assert BeatBest(1.5, "updates", FakeTrial(best=-12.0)).met(records(0, 0))  # 20 >= 18
+    assert not BeatBest(None, "updates", FakeTrial(best=-1.0)).met(records(0, 0))
+
+
+def real_reporter(tmp_path, prune_from: int | None = None, step_unit: str = "epoch", step_size: float = 1.0):
+    """A TrialReporter on a real SQLite study whose pruner cuts from step ``prune_from`` on."""
+    import optuna
+
+    from octosweep.trial import TrialReporter
+
+    class CutFrom(optuna.pruners.BasePruner):
+        def prune(self, study, trial) -> bool:
+            step = trial.last_step
+            return prune_from is not None and step is not None and step >= prune_from
+
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    study = optuna.create_study(storage=storage, pruner=CutFrom())
+    return TrialReporter(study.ask(), storage, 0, 1, step_unit=step_unit, step_size=step_size)
+
+
+def test_trial_pruning_reports_every_epoch_and_cuts_only_before_the_last(tmp_path):
+    reporter = real_reporter(tmp_path, prune_from=2)
+    rs = records(0.1, 0.2)
+    assert not TrialPruning(reporter).met(rs[:1], last=False)
+    assert TrialPruning(reporter).met(rs, last=False)
+    assert not TrialPruning(reporter).met(rs, last=True)
+    assert reporter.trial.study.trials[0].intermediate_values == {1: 0.1, 2: 0.2}
+    assert not TrialPruning(None).met(rs, last=False)
+
+
+def test_pruner_steps_in_cost_count_the_same_cost_whatever_an_epoch_costs(tmp_path):
+    # records(): epoch e has cost 10 e updates; steps of 25 updates.
+    reporter = real_reporter(tmp_path, step_unit="updates", step_size=25)
+    rs = records(0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    assert reporter.curve(rs[:1]) == [] and reporter.curve(rs[:2]) == []  # 20 updates: no step done
+    assert reporter.curve(rs[:3]) == [0.2]  # step 1 (25 updates): the epoch that ended at 20
+    assert reporter.curve(rs) == [0.2, 0.5]  # step 2 (50): the epoch that ended at 50
+    reporter.report_records(rs[:3])
+    reporter.report_records(rs)
+    assert reporter.trial.study.trials[0].intermediate_values == {1: 0.2, 2: 0.5}
+    # A run whose first epoch costs more than a step counts 0 until it ends.
+    big = real_reporter(tmp_path / "big", step_unit="updates", step_size=4)
+    assert big.curve(rs[:1]) == [0.0, 0.0]
+
+
+def test_a_bad_pruner_step_unit_is_one_line():
+    from octosweep.jobs import build_pruner
+
+    with pytest.raises(ValueError, match=r"pruner.step_unit must be one of .*got 'seconds'"):
+        build_pruner({"name": "median", "step_unit": "seconds"})
+    with pytest.raises(ValueError, match=r"pruner.step_size must be > 0, got 0"):
+        build_pruner({"name": "median", "step_unit": "cpu_s", "step_size": 0})
+
+
+@pytest.mark.parametrize(
+    ("overrides", "success", "reason"),
+    [
+        (["epochs=3"], (0.0, 0.0), None),
+        (["epochs=3"], (0.0, 0.0, 0.0), StopReason.epochs),
+        (["epochs=3", "stop.threshold=0.5"], (0.0, 0.6), StopReason.solved),
+        # Solved at the last epoch is solved, not out of epochs.
+        (["epochs=2", "stop.threshold=0.5"], (0.0, 0.6), StopReason.solved),
+        (["epochs=9", "stop.max_cost=20", "objective.unit=updates"], (0.0, 0.0), StopReason.max_cost),
+    ],
+)
+def test_the_stopper_gives_one_reason(overrides, success, reason):
+    stopper = Stopper(compose_stop_cfg(*overrides), LocalComm(), None)
+    assert stopper.after_epoch(records(*success)) == reason
+    assert stopper.at_start(records(*success)) == reason
+
+
+def test_the_stopper_prunes_only_where_the_run_goes_on(tmp_path):
+    cfg = compose_stop_cfg("epochs=3")
+    assert Stopper(cfg, LocalComm(), real_reporter(tmp_path / "a", 1)).after_epoch(records(0.0)) == StopReason.pruned
+    assert (
+        Stopper(cfg, LocalComm(), real_reporter(tmp_path / "b", 1)).after_epoch(records(0, 0, 0)) == StopReason.epochs
+    )
+    assert Stopper(cfg, LocalComm(), real_reporter(tmp_path / "c", 1)).at_start(records(0.0)) is None
+
+
+def test_monitors_show_each_epoch_and_the_reason(caplog, capsys):
+    caplog.set_level(logging.INFO, logger="octosweep.monitors")
+    log = EpochLog(compose_stop_cfg("stop.threshold=0.5"))
+    bar = ProgressBar(total=3, initial=1, desc="RandomDirection")
+    for record in records(0.2, 0.6)[1:]:
+        log.epoch_done(record)
+        bar.epoch_done(record)
+    log.close(StopReason.solved)
+    bar.close(StopReason.solved)
+    assert "epoch 2: test success 0.600" in caplog.text and "solved at epoch 2" in caplog.text
+    assert "2/3" in capsys.readouterr().err
