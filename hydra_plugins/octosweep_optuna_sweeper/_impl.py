@@ -11,6 +11,7 @@ lost heartbeat that were re-queued (their retry counts instead) and trials skipp
 over budget.
 """
 
+import fcntl
 import logging
 import math
 import threading
@@ -34,7 +35,6 @@ from optuna.storages import RetryHeartbeatStaleTrialCallback, fail_stale_trials
 from optuna.storages._heartbeat import BaseHeartbeat  # Optuna exports no public path to it
 from optuna.trial import FrozenTrial, TrialState
 
-from octosweep.aggregate import AGGREGATES, aggregate
 from octosweep.files import write_text
 from octosweep.jobs import (
     MEMBERS_ATTR,
@@ -45,12 +45,13 @@ from octosweep.jobs import (
     TRIAL_STUDY_KEY,
     build_pruner,
 )
+from octosweep.member_aggregate import AGGREGATES, aggregate
 from octosweep.storage import describe, normalized, open_storage
 
 from ._outputs import write_outputs
 from ._sampler import build_sampler
 from ._search_space import SearchSpace, format_value, parse_search_space
-from .config import PrunerConf, SamplerConf
+from .config import PrunerConf, SamplerConf, ValidationConf
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +75,22 @@ class SweeperSettingError(CompactHydraException, ValueError):
 
 class SweepFailedError(CompactHydraException):
     """Too many trials failed (Hydra prints a compact exception as its message alone)."""
+
+
+class ValidationFailedError(CompactHydraException):
+    """The validation at the study's end (hydra.sweeper.validation.at_end) could not run or
+    left runs without a result: one line."""
+
+
+def check_test_seeds(test_seeds: Sequence[int], tuning_seeds: Sequence[int]) -> None:
+    """The test seeds must be disjoint from the tuning seeds (SweeperSettingError, one line)."""
+    shared = sorted(set(test_seeds) & set(tuning_seeds))
+    if shared:
+        raise SweeperSettingError(
+            f"hydra.sweeper.validation.test_seeds share {', '.join(map(str, shared))} with the tuning seeds "
+            f"{tuning_seeds[0]}..{tuning_seeds[-1]} (hydra.sweeper.seed_base, seeds_per_trial): "
+            "results must come from seeds the search never saw"
+        )
 
 
 @dataclass
@@ -128,7 +145,9 @@ def members_outcome(
     member failed, pruned if any was pruned (the pruner cut the members as a group), else
     complete with the ``how`` of their values."""
     for wanted in (TrialState.FAIL, TrialState.PRUNED):
-        hit = [f"{label}: {reason}" for label, (state, _, reason) in zip(labels, outcomes) if state == wanted]
+        hit = [
+            f"{label}: {reason}" for label, (state, _, reason) in zip(labels, outcomes, strict=True) if state == wanted
+        ]
         if hit:
             return wanted, None, "; ".join(hit)
     values = [float(value) for _, value, _ in outcomes]
@@ -195,6 +214,7 @@ class OptunaSweeperImpl(Sweeper):
         pruner: PrunerConf,
         params: Optional[DictConfig],
         enqueue: Optional[Sequence[Any]] = None,
+        validation: Optional[ValidationConf] = None,
     ) -> None:
         if n_trials < 1 or n_jobs < 1:
             raise ValueError(f"hydra.sweeper: n_trials ({n_trials}) and n_jobs ({n_jobs}) must be >= 1")
@@ -215,6 +235,7 @@ class OptunaSweeperImpl(Sweeper):
         self.pruner = build_pruner(self.pruner_spec)
         self.params = _plain(params or {})
         self.enqueue = [_plain(entry) for entry in enqueue or []]
+        self.validation = ValidationConf(**_plain(validation or ValidationConf()))
         self.hydra_context: Optional[HydraContext] = None
         self.config: Optional[DictConfig] = None
         self.launcher: Optional[Launcher] = None
@@ -227,6 +248,7 @@ class OptunaSweeperImpl(Sweeper):
 
     def sweep(self, arguments: List[str]) -> List[Sequence[JobReturn]]:
         assert self.config is not None and self.launcher is not None and self.hydra_context is not None
+        self._check_validation()
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         space = parse_search_space(parser, self.params, arguments)
         sweep_dir = Path(self.config.hydra.sweep.dir).absolute()
@@ -269,7 +291,52 @@ class OptunaSweeperImpl(Sweeper):
         finally:
             # Also after too many failures: the table and plots show what went wrong.
             self._report(study, sweep_dir)
+        if self.validation.at_end:
+            self._validate_once(study, sweep_dir)
         return returns
+
+    def _check_validation(self) -> None:
+        """hydra.sweeper.validation's mistakes, before any trial runs: one line each."""
+        from octosweep.validate import ValidationError, merged
+
+        check_test_seeds(self.validation.test_seeds, self.seeds)
+        if self.validation.at_end and not self.validation.test_seeds:
+            raise SweeperSettingError("hydra.sweeper.validation.at_end needs hydra.sweeper.validation.test_seeds")
+        named = {"overrides": self.validation.overrides}
+        named.update({f"baselines.{name}": list(o) for name, o in self.validation.baselines.items()})
+        for name, overrides in named.items():
+            try:
+                merged(overrides)
+            except ValidationError as error:
+                raise SweeperSettingError(f"hydra.sweeper.validation.{name}: {error}") from None
+
+    def _validate_once(self, study: optuna.Study, sweep_dir: Path) -> None:
+        """Validate once the study has all its trials, in one of the study's sweepers: with
+        several workers, the last to end does it (a lock keeps two that end together apart)."""
+        finished = sum(t.state.is_finished() for t in study.get_trials(deepcopy=False))
+        if finished < self.n_trials:
+            log.info(f"Optuna sweeper: {finished} of {self.n_trials} trials done; the last sweeper to end validates")
+            return
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        with open(sweep_dir / ".validation.lock", "a") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                log.info("Optuna sweeper: another sweeper of this study validates it")
+                return
+            self._validate(sweep_dir)
+
+    @staticmethod
+    def _validate(sweep_dir: Path) -> None:
+        """The incumbent on the test seeds beside the baselines, and the results page."""
+        from octosweep.validate import validate_sweep
+
+        log.info(f"Optuna sweeper: validating the best trial (hydra.sweeper.validation.at_end) in {sweep_dir}")
+        try:
+            page = validate_sweep(sweep_dir, echo=log.info)
+        except ValueError as error:  # octosweep.validate's, the analysis's, the storage's: one line each
+            raise ValidationFailedError(f"Optuna sweeper: validation: {error}") from error
+        log.info(f"Optuna sweeper: validation page {page}")
 
     def _enqueue(self, study: optuna.Study, space: SearchSpace) -> None:
         """Queue the ``enqueue`` trials that the study does not hold yet (in any state)."""
@@ -352,7 +419,7 @@ class OptunaSweeperImpl(Sweeper):
             outcomes = [trial_outcome(job) for job in results[i * k : (i + 1) * k]]
             state, value, reason = members_outcome(outcomes, labels, self.aggregate)
             try:
-                for label, (_, member_value, _) in zip(labels, outcomes):
+                for label, (_, member_value, _) in zip(labels, outcomes, strict=True):
                     if member_value is not None:
                         trial.set_user_attr(label, member_value)
                 study.tell(trial, value, state=state)

@@ -20,7 +20,7 @@ class SamplerConf:
 
 @dataclass
 class PrunerConf:
-    """``none``, ``median`` or ``hyperband``; steps are epochs (see octosweep.jobs.build_pruner)."""
+    """``none``, ``median`` or ``hyperband``, on steps of ``step_unit`` (see octosweep.jobs.build_pruner)."""
 
     name: str = "median"
     n_startup_trials: int = 5
@@ -28,6 +28,36 @@ class PrunerConf:
     min_resource: int = 1
     max_resource: Any = "auto"
     reduction_factor: int = 3
+    # What a pruner step is: an epoch, or step_size of a cost (cpu_s, updates, env_steps,
+    # wall_s), so that steps, warm-up and Hyperband's resources count cost, whatever an
+    # epoch of a trial's config costs. At step k a run counts with the test success of its
+    # last epoch that ended within k x step_size (0 before its first).
+    step_unit: str = "epoch"
+    step_size: float = 1.0
+
+
+@dataclass
+class ValidationConf:
+    """The held-out half of the protocol (``python -m octosweep.validate SWEEP_DIR``): the
+    study's best trial (the incumbent) run again on ``test_seeds`` (disjoint from the tuning
+    seeds seed_base ... seed_base + seeds_per_trial - 1), on every variant, beside each
+    baseline, then a results page (SWEEP_DIR/validation/README.md)."""
+
+    # Seeds results are reported on; never the tuning seeds. A claim wants 10 or more.
+    test_seeds: List[int] = field(default_factory=list)
+    # Name -> overrides, each run with the search's fixed overrides, e.g. {"her_ddpg": ["agent=her_ddpg"]}.
+    baselines: Dict[str, List[str]] = field(default_factory=dict)
+    # Extra overrides of every validation run (incumbent and baselines), e.g. a larger stop.max_cost.
+    overrides: List[str] = field(default_factory=list)
+    # Validate once the study has ended (every sweeper process that ends does; with several
+    # workers, run the command once they all have).
+    at_end: bool = False
+    # Where the baselines' runs live, so that repeats of a search share them; null: the sweep
+    # dir's sibling <study_name>_baselines. The incumbent's go to the sweep dir's sibling <sweep>_incumbent.
+    baselines_dir: Optional[str] = None
+    # The validation runs' launcher (hydra/launcher=...) and its jobs at once (null: its default).
+    launcher: str = "local"
+    max_parallel: Optional[int] = None
 
 
 @dataclass
@@ -68,6 +98,21 @@ class OptunaSweeperConf:
     # sampler draws the others), e.g. the defaults, so that the search starts from what is
     # known. Queued once per study (a resumed sweep does not queue them again).
     enqueue: List[Dict[str, Any]] = field(default_factory=list)
+    validation: ValidationConf = field(default_factory=ValidationConf)
+
+
+@dataclass
+class GridSweeperConf(OptunaSweeperConf):
+    """``hydra/sweeper=grid``: Hydra's basic sweeper (the grid of the command line's
+    ``key=a,b`` sweeps, nothing sampled), which also takes and ignores the Optuna sweeper's
+    settings, so that a search preset's runs can be run again on a grid:
+    ``python -m octosweep -m +search=quick agent.actor_lr=0.001 seed=0,1 hydra/sweeper=grid``
+    (what python -m octosweep.validate starts)."""
+
+    _target_: str = "hydra_plugins.octosweep_optuna_sweeper.optuna_sweeper.GridSweeper"
+    # Jobs per launch (null: all at once), as Hydra's basic sweeper.
+    max_batch_size: Optional[int] = None
 
 
 ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf, provider="octosweep")
+ConfigStore.instance().store(group="hydra/sweeper", name="grid", node=GridSweeperConf, provider="octosweep")

@@ -5,8 +5,9 @@ job and rank), so this one stays thin: the sweeper itself, with Optuna and SQLAl
 imported from ``_impl`` only when a sweep is actually configured to use it.
 """
 
-from typing import Any, List, Sequence
+from typing import Any, List, Optional, Sequence
 
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.utils import JobReturn
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
@@ -27,3 +28,11 @@ class OptunaSweeper(Sweeper):
 
     def sweep(self, arguments: List[str]) -> List[Sequence[JobReturn]]:
         return self.sweeper.sweep(arguments)
+
+
+class GridSweeper(BasicSweeper):
+    """``hydra/sweeper=grid`` (config.py, ``GridSweeperConf``): Hydra's basic sweeper over the
+    command line's sweeps alone; the Optuna settings a search preset sets are ignored."""
+
+    def __init__(self, max_batch_size: Optional[int] = None, **_optuna_settings: Any) -> None:
+        super().__init__(max_batch_size=max_batch_size, params=None)
