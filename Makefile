@@ -77,10 +77,13 @@ SEARCH ?= quick
 # `name`>, which is not always tune_<file>: solve_fast, thesis_random_search), with ARGS, so
 # that name=... or hydra.sweep.dir=... there move it as they move the sweep.
 TUNE_DIR = $(PY) -m octosweep +search=$(SEARCH) $(ARGS) --cfg all --resolve -p hydra.sweep.dir
+TEST_SEEDS = $(PY) -m octosweep +search=$(SEARCH) $(ARGS) --cfg hydra -p hydra.sweeper.validation.test_seeds
 
-tune: $(STAMP)  ## an Optuna search (conf/search/$(SEARCH).yaml); prints the best trial
+tune: $(STAMP)  ## an Optuna search (conf/search/$(SEARCH).yaml); prints the best trial and validates it on the search's test seeds
 	$(PY) -m octosweep -m +search=$(SEARCH) $(ARGS)
 	@dir="$$($(TUNE_DIR))" && echo "$$dir/optimization_results.yaml:" && cat "$$dir/optimization_results.yaml"
+	@if $(TEST_SEEDS) | grep -q '^- '; then $(PY) -m octosweep.validate "$$($(TUNE_DIR))"; \
+	else echo "conf/search/$(SEARCH).yaml declares no hydra.sweeper.validation.test_seeds: not validated"; fi
 
 tune-dir: $(STAMP)  ## print the sweep directory `make tune` runs SEARCH into
 	@$(TUNE_DIR)

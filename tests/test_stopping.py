@@ -129,3 +129,17 @@ def test_monitors_show_each_epoch_and_the_reason(caplog, capsys):
     bar.close(StopReason.solved)
     assert "epoch 2: test success 0.600" in caplog.text and "solved at epoch 2" in caplog.text
     assert "2/3" in capsys.readouterr().err
+
+
+def test_a_job_takes_its_pruner_steps_from_the_study_the_sweeper_made(tmp_path):
+    import optuna
+
+    from octosweep.jobs import PRUNER_ATTR
+    from octosweep.trial import open_trial
+
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.create_study(study_name="s", storage=url)
+    study.set_user_attr(PRUNER_ATTR, {"name": "median", "step_unit": "updates", "step_size": 25.0})
+    reporter = open_trial({"storage": url, "study_name": "s", "number": study.ask().number})
+    assert reporter is not None and (reporter.step_unit, reporter.step_size) == ("updates", 25.0)
+    assert reporter.curve(records(0.1, 0.2, 0.3)) == [0.2]

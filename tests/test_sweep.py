@@ -69,7 +69,9 @@ def test_make_tune_reads_the_sweep_dir_of_every_search(search):
 
 def test_make_tune_prints_the_results_of_the_sweep_it_ran(tmp_path):
     sweep = tmp_path / "sweep"
-    args = [*TINY, "epochs=1", "hydra.sweeper.n_trials=1", f"hydra.sweep.dir={sweep}"]
+    # One test seed and one baseline: the validation's wiring, not its statistics.
+    validation = ["hydra.sweeper.validation.test_seeds=[0]", "~hydra.sweeper.validation.baselines.her_fast"]
+    args = [*TINY, "epochs=1", "hydra.sweeper.n_trials=1", f"hydra.sweep.dir={sweep}", *validation]
     assert make_tune_dir("SEARCH=quick", f"ARGS={' '.join(args)}") == str(sweep)
     proc = subprocess.run(
         ["make", "-s", "--no-print-directory", "-o", ".venv/.setup-stamp", "tune", f"PY={sys.executable}",
@@ -80,6 +82,9 @@ def test_make_tune_prints_the_results_of_the_sweep_it_ran(tmp_path):
     results = sweep / "optimization_results.yaml"
     assert f"{results}:" in proc.stdout
     assert results.read_text().strip() in proc.stdout
+    # It ends with the best trial validated on the search's test seeds beside its baselines.
+    page = (sweep / "validation" / "README.md").read_text()
+    assert "her_ddpg" in page and "incumbent" in page
 
 
 @pytest.mark.parametrize("preset", PRESETS)

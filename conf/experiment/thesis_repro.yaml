@@ -1,17 +1,14 @@
 # @package _global_
-# The thesis's whole grid (docs/environments.md, Tasks) in its own goal frame and in the two fixed ones, to
-# reproduce its failure and show the fix (docs/results/):
-#   10 cells (6 room and office tasks; RandomDirection x 4 reward/observation variants)
-#   x goal_frame thesis, relative, absolute x 5 seeds = 150 runs of her_ddpg,
-#   two at a time (one per core) through the local launcher.
-# Episodes run as the thesis's agent ran them (protocol.episode_end=fixed_horizon): OpenAI
-# baselines' HER ignored the env's done, stepped every episode T steps and counted is_success
-# at the last step only, so reaching the goal and leaving it is a failure. The fixed frames run
-# the same protocol, so that the goal frame is the only change; what octosweep's own episode
-# end (terminate) changes is measured by +experiment=random_direction_counting.
+# The thesis's whole grid (docs/environments.md, Tasks) in its own goal frame and in the two
+# fixed ones, to reproduce its failure and show the fix (docs/results/): 10 cells (6 room and
+# office tasks; RandomDirection x 4 reward/observation variants) x goal_frame thesis,
+# relative, absolute x 5 seeds = 150 runs of her_ddpg, two at a time.
+# Episodes run as the thesis's agent ran them (protocol.episode_end=fixed_horizon: baselines'
+# HER stepped every episode T steps and counted is_success at the last step only), in every
+# frame, so that the goal frame is the only change; +experiment=random_direction_counting
+# measures what octosweep's own episode end (terminate) changes.
 #   python -m octosweep -m +experiment=thesis_repro               # budget=two_hours
 #   python -m octosweep -m +experiment=thesis_repro budget=smoke  # or budget=thesis
-# A killed sweep started again skips the runs that finished and resumes the others.
 defaults:
   - override /budget: two_hours
   - override /hydra/launcher: local

@@ -33,12 +33,11 @@ hydra:
       agent.noise_eps: interval(0.0, 0.5)
       agent.hidden_size: choice(64, 128, 256)
       agent.replay_k: range(0, 9)
-    # When the study ends, its best trial runs on test seeds apart from the tuning ones
-    # (1000 on), beside the baselines, and writes <sweep dir>/validation/README.md
-    # (python -m octosweep.validate). Three seeds keep make tune short: too few for a claim.
+    # make tune then runs its best trial on test seeds apart from the tuning ones (1000 on)
+    # beside the baselines, and writes <sweep dir>/validation/README.md (python -m
+    # octosweep.validate). Three seeds keep make tune short: too few for a claim.
     validation:
       test_seeds: [0, 1, 2]
       baselines:
         her_ddpg: [agent=her_ddpg]
         her_fast: [agent=her_fast]
-      at_end: true
