@@ -1,15 +1,11 @@
 # @package _global_
 # A search for what solves the hardest tasks fastest: WallFar and Office in the absolute
-# frame, each trial's params on both tasks x 3 seeds (1000-1002, apart from the evaluation
-# seeds), its value the median time to solve (CPU seconds) of those 6 runs. A run stops once
-# its test success holds 0.9 for 2 epochs. Its budget is CPU time, not epochs (a small
-# network runs more epochs in it than a big one): 90 CPU seconds, and once some trial has
-# solved, 1.5 x the best trial's time to solve (a run slower than that cannot make its trial
-# the best). A run never solved scores its budget x (2 - final success), so unsolved trials
-# rank by how close they came. The median pruner cuts a trial whose 6 runs' median test
-# success falls behind, epoch by epoch. Random for the first 6 trials, then TPE.
+# frame, each trial's params on both tasks x 3 seeds (1000-1002), its value the median CPU
+# seconds to solve (test success held at 0.9 for 2 epochs) of those 6 runs, within a budget
+# of 90 CPU seconds a run and 1.5 x the best trial's time to solve (stop.beat_best). A run
+# never solved scores its budget x (2 - final success). Median pruning; 6 random trials,
+# then TPE. Study and run dirs in multirun/solve_fast; the same command resumes it.
 #   python -m octosweep -m +search=solve_fast
-# Study and run dirs in multirun/solve_fast; the same command resumes it.
 defaults:
   - override /task: wall_far
   - override /hydra/sweeper: optuna
@@ -47,9 +43,8 @@ hydra:
       name: median
       n_startup_trials: 4
       n_warmup_steps: 5
-    # her_ddpg's defaults with smaller networks first (an update of 3 x 256 costs about 8
-    # of 3 x 64): her_ddpg solves WallFar in about 160 and Office in about 330 CPU seconds,
-    # more than this search's budget, so its own values would only score the budget.
+    # her_ddpg's defaults with smaller networks first: at 3 x 256 its runs cost more than
+    # this search's budget (docs/results/short_rollouts/NOTES.md).
     enqueue:
       - &defaults
         agent: her_ddpg
