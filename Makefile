@@ -71,8 +71,9 @@ repro: $(STAMP)  ## reproduce the thesis and its fix (conf/experiment/thesis_rep
 	$(PY) -m analysis.results multirun/thesis_repro --out docs/results --command "make repro"
 	$(MAKE) --no-print-directory report SWEEP=multirun/thesis_repro
 
-# `make tune SEARCH=office` runs conf/search/office.yaml instead.
-SEARCH ?= quick
+# conf/search/solve_cheap.yaml: WallNear and EmptyRandomized, at most 20 minutes on 2 cores
+# with its validation; `make tune SEARCH=office` runs conf/search/office.yaml instead.
+SEARCH ?= solve_cheap
 # The search's sweep directory as Hydra composes it (hydra.sweep.dir: multirun/<the search's
 # `name`>, which is not always tune_<file>: solve_fast, thesis_random_search), with ARGS, so
 # that name=... or hydra.sweep.dir=... there move it as they move the sweep.
@@ -96,7 +97,7 @@ bench: $(STAMP)  ## speed benchmarks: envs, training pipeline, MPI scaling -> re
 bench-learn: $(STAMP)  ## learning on a small budget: absolute vs thesis goal frame, DDPG vs TD3
 	$(PY) -m benchmarks.learn $(BENCH_ARGS)
 
-bench-peer: $(STAMP)  ## time to solve against SB3's plain TD3 + HerReplayBuffer -> reports/bench/peer.json
+bench-peer: $(STAMP)  ## time to solve against rl-zoo's TD3 and TQC + HerReplayBuffer -> reports/bench/peer.json
 	$(PY) -m benchmarks.peer $(BENCH_ARGS)
 
 clean:  ## remove outputs (not .venv)

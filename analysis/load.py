@@ -9,17 +9,15 @@ a load never fails because of one bad run.
 
 from __future__ import annotations
 
-import functools
 import glob
 import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence, cast
+from typing import Any, Iterable, Mapping, Sequence
 
 import pandas as pd
 import yaml
-from omegaconf import OmegaConf
 
 from octosweep.config import flatten as flatten_config
 from octosweep.identity import changes_since, read_identity
@@ -80,19 +78,12 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return flatten_config(tree, prefix, hashable=True)
 
 
-@functools.cache
 def schema_defaults() -> dict[str, Any]:
     """octosweep's config keys with a default, flattened: what a run whose config.yaml lacks
-    one (made before the key existed) ran with, since a new key's default keeps what came
-    before (protocol.rollout_share=1, agent.n_step=1)."""
-    from octosweep.config import AgentConfig, Config, TaskConfig
+    one (made before the key existed) ran with (octosweep.config.schema_defaults)."""
+    from octosweep.config import schema_defaults as defaults
 
-    defaults: dict[str, Any] = {}
-    # Config's agent and task are MISSING (a config group picks them): their schemas apart.
-    for prefix, schema in (("", Config), ("agent.", AgentConfig), ("task.", TaskConfig)):
-        tree = OmegaConf.to_container(OmegaConf.structured(schema), throw_on_missing=False, enum_to_str=True)
-        defaults.update(flatten(cast(dict, tree), prefix))
-    return {key: value for key, value in defaults.items() if value != "???"}
+    return defaults(hashable=True)
 
 
 def expand_roots(patterns: Sequence[str | Path]) -> list[Path]:

@@ -1,25 +1,41 @@
-"""Against the plain peer: time to solve with octosweep, and with what a user would write
-without it (stable-baselines3's own TD3 + HerReplayBuffer and ``model.learn``), side by side.
+"""Against the plain peers: time to solve with octosweep, and with what a user would write
+without it (rl-baselines3-zoo's agents for goal envs, each + HerReplayBuffer and
+``model.learn``), side by side.
 
-Run ``python -m benchmarks.peer`` (``--tasks``, ``--seeds``, ``--threshold``, ``--budget``,
-``--epochs``, ``--ours``, ``--parallel``, ``--smoke``, ``--out``, ``--page``). For every task
-and seed:
+Run ``python -m benchmarks.peer`` (``--tasks``, ``--seeds``, ``--peers``, ``--threshold``,
+``--budget``, ``--epochs``, ``--ours``, ``--parallel``, ``--smoke``, ``--out``, ``--page``). For
+every task and seed, ours once and each of ``--peers`` (default: all of PEERS) once:
 
-* **peer**: ``TD3("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, ...)`` on
+* **peers**: ``<Algo>("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, ...)`` on
   ``gym.make(task.id, max_episode_steps=task.max_episode_steps, **env_kwargs(cfg))``, with the
   kwargs octosweep's own runs use (``compose("task=<task>", "goal_frame=absolute")``), one
-  torch thread. Its settings are rl-baselines3-zoo's for goal envs (see PEER below): from
-  hyperparams/her.yml, TD3 "her paper" (parking-v0, commented entry, before SB3 1.1) and
-  FetchReach-v1: MlpPolicy (now MultiInputPolicy), n_sampled_goal=4, goal_selection_strategy
-  future, buffer_size 1e6, batch_size 256, gamma 0.95, learning_rate 1e-3, normal action noise
-  std 0.2, net_arch [256, 256, 256], learning_starts 1000 (FetchReach); tau 0.05 from the
-  HER entries of today's hyperparams/tqc.yml (FetchPush-v1 &her-defaults) and her.yml;
-  train_freq=1 and gradient_steps=1 are SB3's and rl-zoo's defaults (those entries leave them
-  unset): one update per env step. No observation normalization (FetchReach's
-  ``normalize: True``): the octree envs' observations and goals are bounded boxes already.
-  An SB3 callback evaluates the deterministic policy every ``--eval-every`` env steps on
-  ``--eval-episodes`` episodes of a separate eval env (seeded once with seed + 10000) and
-  stops ``learn`` as soon as test success >= threshold. Time to solve: wall seconds of
+  torch thread, at rl-baselines3-zoo's settings for goal envs (PEERS below):
+
+  - ``td3``: stable-baselines3's TD3. From hyperparams/her.yml, TD3 "her paper" (parking-v0,
+    commented entry, before SB3 1.1) and FetchReach-v1: MlpPolicy (now MultiInputPolicy),
+    n_sampled_goal=4, goal_selection_strategy future, buffer_size 1e6, batch_size 256, gamma
+    0.95, learning_rate 1e-3, normal action noise std 0.2, net_arch [256, 256, 256],
+    learning_starts 1000 (FetchReach); tau 0.05 from the HER entries of today's
+    hyperparams/tqc.yml (FetchPush-v1 &her-defaults) and her.yml; train_freq=1 and
+    gradient_steps=1 are SB3's and rl-zoo's defaults (those entries leave them unset): one
+    update per env step.
+  - ``tqc_reach``: sb3-contrib's TQC at hyperparams/tqc.yml's FetchReach-v1: buffer_size 1e6,
+    ent_coef 'auto', batch_size 256, gamma 0.95, learning_rate 1e-3, learning_starts 1000, HER
+    future with n_sampled_goal 4, net_arch [64, 64], n_critics 1; tau, train_freq and
+    gradient_steps TQC's defaults (0.005, 1, 1).
+  - ``tqc_push``: TQC at tqc.yml's FetchPush-v1 (&her-defaults, which FetchSlide and
+    FetchPickAndPlace share): buffer_size 1e6, batch_size 2048, gamma 0.95, learning_rate 1e-3,
+    tau 0.05, HER future with n_sampled_goal 4, net_arch [512, 512, 512], n_critics 2; the
+    others TQC's defaults, of which learning_starts 100 and ent_coef 'auto' matter.
+
+  TD3 explores with Gaussian action noise, TQC through its own entropy (``ent_coef='auto'``
+  tunes it towards TQC's target entropy), with no action noise. No observation normalization
+  (FetchReach's ``normalize: True``, in her.yml and tqc.yml): the octree envs' observations and
+  goals are bounded boxes already. A learning_starts below the task's horizon (tqc_push's 100
+  on 200-step tasks) is raised to it: SB3's HerReplayBuffer cannot sample before an episode
+  has ended. An SB3 callback evaluates the deterministic policy every ``--eval-every`` env
+  steps on ``--eval-episodes`` episodes of a separate eval env (seeded once with seed + 10000)
+  and stops ``learn`` as soon as test success >= threshold. Time to solve: wall seconds of
   training and its evaluations together, as on our side, whose epochs end in test rollouts
   (the evaluations' share is recorded as ``eval_s``), the model's updates
   (``model._n_updates``) and env steps (``model.num_timesteps``) at that point; null when not
@@ -29,21 +45,24 @@ and seed:
   hydra.run.dir=<scratch>`` with the task's default protocol, read from its ``result.json``'s
   ``solved`` (the app's wall seconds include its per-epoch test rollouts).
 
-The two sides of one seed run at once (``--parallel 2``, the default, one pair at a time, so
-that they share the machine alike). Per task, the median [IQR] over seeds of wall seconds,
-updates and env steps to solve, and the solved count: a run not solved counts as slower than
-any solved one, and a quantile that falls on (or between) unsolved runs is null. Prints the
-table and writes ``reports/bench/peer.json`` with every run, the settings and the machine
-(cpu count, platform, load average before and after); ``--page DIR`` also writes the tables
-as ``DIR/README.md``, a results page. Each run is appended to ``<out>.runs.jsonl`` as it
-ends, so the same command again (after a kill, or with more tasks or seeds) runs only what is
-missing, and invocations of other tasks or seeds may share one ``--out`` at once; runs made
-with other settings are never mixed in.
+Runs go in waves of ``--parallel`` (default 2), task by task and seed by seed, ours then each
+peer: with the three peers, ours beside td3, then tqc_reach beside tqc_push, so that every run
+shares the machine with one other. Per task and side, the median [IQR] over seeds of wall
+seconds, updates and env steps to solve, and the solved count: a run not solved counts as
+slower than any solved one, and a quantile that falls on (or between) unsolved runs is null.
+Prints the table and writes ``reports/bench/peer.json`` with every run, the settings and the
+machine (cpu count, platform, load average before and after); ``--page DIR`` also writes the
+tables as ``DIR/README.md``, a results page. Each run is appended to ``<out>.runs.jsonl`` as
+it ends, so the same command again (after a kill, or with more tasks, seeds or peers) runs
+only what is missing, and invocations of other tasks, seeds or peers may share one ``--out``
+at once; runs made with other settings (every peer's in PEERS among them) are never mixed in.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import importlib
 import json
 import multiprocessing
 import os
@@ -71,26 +90,78 @@ OURS = ["agent=her_td3"]
 OURS_FIXED = ["evaluate=false", "progress_bar=false"]
 METRICS = ("wall_s", "updates", "env_steps")
 
-# rl-baselines3-zoo's TD3 + HER for goal envs (the module docstring says which entry gave which).
-PEER: dict[str, Any] = {
-    "learning_rate": 1e-3,
-    "buffer_size": 1_000_000,
-    "learning_starts": 1000,
-    "batch_size": 256,
-    "tau": 0.05,
-    "gamma": 0.95,
-    "train_freq": 1,
-    "gradient_steps": 1,
-    "replay_buffer_kwargs": {"n_sampled_goal": 4, "goal_selection_strategy": "future"},
-    "policy_kwargs": {"net_arch": [256, 256, 256]},
+# Each algo: the module its class is in (the package whose version the page gives), the class.
+ALGOS = {"td3": ("stable_baselines3", "TD3"), "tqc": ("sb3_contrib", "TQC")}
+# rl-baselines3-zoo's HER for goal envs, the same in every entry below.
+HER_FUTURE = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
+
+# The peers: rl-baselines3-zoo's settings for goal envs (the module docstring says which entry
+# gave which). ``hyperparams`` go to the algo's constructor as they are; the keys they leave
+# out are the algo's defaults. ``action_noise_std``: Gaussian action noise, or None for none.
+PEERS: dict[str, dict[str, Any]] = {
+    # hyperparams/her.yml, TD3 "her paper" (parking-v0) and FetchReach-v1; tau from the HER
+    # entries of hyperparams/tqc.yml and her.yml.
+    "td3": {
+        "algo": "td3",
+        "zoo": "hyperparams/her.yml TD3 parking-v0 and FetchReach-v1",
+        "action_noise_std": 0.2,
+        "hyperparams": {
+            "learning_rate": 1e-3,
+            "buffer_size": 1_000_000,
+            "learning_starts": 1000,
+            "batch_size": 256,
+            "tau": 0.05,
+            "gamma": 0.95,
+            "train_freq": 1,
+            "gradient_steps": 1,
+            "replay_buffer_kwargs": HER_FUTURE,
+            "policy_kwargs": {"net_arch": [256, 256, 256]},
+        },
+    },
+    # hyperparams/tqc.yml, FetchReach-v1 (its normalize: True left out, as for td3).
+    "tqc_reach": {
+        "algo": "tqc",
+        "zoo": "hyperparams/tqc.yml FetchReach-v1",
+        "action_noise_std": None,  # TQC explores through its entropy
+        "hyperparams": {
+            "learning_rate": 1e-3,
+            "buffer_size": 1_000_000,
+            "learning_starts": 1000,
+            "batch_size": 256,
+            "gamma": 0.95,
+            "ent_coef": "auto",
+            "replay_buffer_kwargs": HER_FUTURE,
+            "policy_kwargs": {"net_arch": [64, 64], "n_critics": 1},
+        },
+    },
+    # hyperparams/tqc.yml, FetchPush-v1 (&her-defaults). It leaves learning_starts and ent_coef
+    # unset: TQC's defaults, written out because they matter (and so that runs record them).
+    "tqc_push": {
+        "algo": "tqc",
+        "zoo": "hyperparams/tqc.yml FetchPush-v1",
+        "action_noise_std": None,
+        "hyperparams": {
+            "learning_rate": 1e-3,
+            "buffer_size": 1_000_000,
+            "learning_starts": 100,
+            "batch_size": 2048,
+            "tau": 0.05,
+            "gamma": 0.95,
+            "ent_coef": "auto",
+            "replay_buffer_kwargs": HER_FUTURE,
+            "policy_kwargs": {"net_arch": [512, 512, 512], "n_critics": 2},
+        },
+    },
 }
-NOISE_STD = 0.2
 EVAL_SEED_OFFSET = 10_000
 
 # --smoke: a tiny budget on both sides, one seed, in reports/bench/smoke/: checks that it runs.
-# SB3 samples only once an episode has ended: the peer trains from step T + 1 of T + 200.
+# SB3 samples only once an episode has ended: the peers train from step T + 1 of T + 200.
 SMOKE_PEER = {"eval_every": 200, "eval_episodes": 2}
 SMOKE_PEER_STEPS = 200
+# tqc_push's batch of 2048 through 3 x 512 networks, twice, would turn the smoke's seconds into minutes.
+SMOKE_PUSH = {"batch_size": 64, "policy_kwargs": {"net_arch": [64, 64], "n_critics": 2}}
+SMOKE_PEERS = {"tqc_push": SMOKE_PUSH}
 
 
 def smoke_budget(task: str) -> dict:
@@ -102,6 +173,26 @@ def smoke_budget(task: str) -> dict:
 
 
 SMOKE_OURS = ["protocol.n_cycles=1", "protocol.n_batches=2", "protocol.n_test_rollouts=2", "agent.hidden_size=16"]
+
+
+def peers_as_run(hyperparams: dict[str, dict]) -> dict[str, dict]:
+    """PEERS with ``hyperparams[name]`` in place of each peer's own (--smoke's, say)."""
+    return {
+        name: {**peer, "hyperparams": {**peer["hyperparams"], **hyperparams.get(name, {})}}
+        for name, peer in PEERS.items()
+    }
+
+
+def algorithm(algo: str) -> type:
+    """The class of ``algo`` (ALGOS), imported only when it runs: td3 needs no sb3-contrib."""
+    module, name = ALGOS[algo]
+    return getattr(importlib.import_module(module), name)
+
+
+def library(algo: str) -> str:
+    """The package that ``algo`` comes from, with its version, as the page names it."""
+    module = importlib.import_module(ALGOS[algo][0])
+    return f"{module.__name__.replace('_', '-')} {module.__version__}"
 
 
 def make_env(task: str):
@@ -176,6 +267,7 @@ def solve_callback(eval_env, eval_every: int, eval_episodes: int, threshold: flo
 
 
 def peer_run(
+    peer: str,
     task: str,
     seed: int,
     threshold: float = 0.9,
@@ -184,24 +276,28 @@ def peer_run(
     eval_episodes: int = 10,
     **hyperparams: Any,
 ) -> dict:
-    """Train SB3's TD3 + HerReplayBuffer with ``model.learn`` until solved or ``budget`` env
-    steps; ``hyperparams`` replace PEER's (e.g. ``learning_starts``)."""
+    """Train the peer ``peer`` (PEERS: its algo + HerReplayBuffer) with ``model.learn`` until
+    solved or ``budget`` env steps; ``hyperparams`` replace its own (e.g. ``learning_starts``)."""
     import torch
-    from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3 import HerReplayBuffer
     from stable_baselines3.common.noise import NormalActionNoise
 
     torch.set_num_threads(1)
-    settings = {**PEER, **hyperparams}
+    spec = PEERS[peer]
+    settings = {**spec["hyperparams"], **hyperparams}
     env, eval_env = make_env(task), make_env(task)
-    n_actions = env.action_space.shape[0]
-    model = TD3(
+    # HerReplayBuffer cannot sample before an episode has ended: the first update waits for it.
+    settings["learning_starts"] = max(settings["learning_starts"], env.spec.max_episode_steps)
+    n_actions, noise_std = env.action_space.shape[0], spec["action_noise_std"]
+    noise = None if noise_std is None else NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    model = algorithm(spec["algo"])(
         "MultiInputPolicy",
         env,
         replay_buffer_class=HerReplayBuffer,
         seed=seed,
         verbose=0,
-        action_noise=NormalActionNoise(np.zeros(n_actions), NOISE_STD * np.ones(n_actions)),
-        **settings,
+        action_noise=noise,
+        **copy.deepcopy(settings),  # SB3 writes into policy_kwargs (use_sde): PEERS stays as it is
     )
     callback = solve_callback(eval_env, eval_every, eval_episodes, threshold, seed + EVAL_SEED_OFFSET)
     model.learn(total_timesteps=budget, callback=callback)
@@ -210,7 +306,7 @@ def peer_run(
     eval_env.close()
     solved = callback.solved or {}
     return {
-        "side": "peer",
+        "side": peer,
         "task": task,
         "seed": seed,
         "budget_env_steps": budget,
@@ -222,8 +318,9 @@ def peer_run(
         "final_test_success": callback.curve[-1]["test_success"] if callback.curve else None,
         "curve": callback.curve,
         "settings": {
+            "algo": spec["algo"],
             **settings,
-            "action_noise_std": NOISE_STD,
+            "action_noise_std": noise_std,
             "eval_every": eval_every,
             "eval_episodes": eval_episodes,
         },
@@ -318,14 +415,14 @@ def cell(stat: dict) -> str:
 
 
 def table(summaries: dict[str, dict[str, dict]]) -> str:
-    lines = [f"{'task':<18} {'metric':<10} {'peer (SB3 TD3+HER)':>26} {'ours':>26}"]
-    for task, sides in summaries.items():
-        peer, ours = sides["peer"], sides["ours"]
+    """Each task's time to solve as text, a column per side (in the summaries' order)."""
+    sides = list(next(iter(summaries.values()), {}))
+    lines = [f"{'task':<18} {'metric':<10}" + "".join(f" {side:>26}" for side in sides)]
+    for task, summary in summaries.items():
         for metric in METRICS:
-            lines.append(f"{task:<18} {metric:<10} {cell(peer[metric]):>26} {cell(ours[metric]):>26}")
-        lines.append(
-            f"{task:<18} {'solved':<10} {peer['solved']:>24}/{peer['runs']} {ours['solved']:>24}/{ours['runs']}"
-        )
+            lines.append(f"{task:<18} {metric:<10}" + "".join(f" {cell(summary[s][metric]):>26}" for s in sides))
+        solved = "".join(f" {summary[s]['solved']:>24}/{summary[s]['runs']}" for s in sides)
+        lines.append(f"{task:<18} {'solved':<10}{solved}")
     return "\n".join(lines)
 
 
@@ -340,17 +437,18 @@ def run_line(record: dict) -> str:
         )
     else:
         outcome = f"solved in {s['wall_s']:.1f} s, {s['updates']} updates, {s['env_steps']} env steps"
-    return f"{record['task']:<18} seed {record['seed']} {record['side']:<5} {outcome}"
+    return f"{record['task']:<18} seed {record['seed']} {record['side']:<9} {outcome}"
 
 
 def run_job(job: tuple[str, dict]) -> dict:
-    kind, kwargs = job
-    if kind == "ours":
+    """One run: ``job`` is its side ("ours" or a peer's name) and the run's kwargs."""
+    side, kwargs = job
+    if side == "ours":
         return ours_run(**kwargs)
     try:
-        return peer_run(**kwargs)
+        return peer_run(side, **kwargs)
     except Exception as error:  # one failed run is reported with the others, not the end of them all
-        record = {"side": "peer", "task": kwargs["task"], "seed": kwargs["seed"]}
+        record = {"side": side, "task": kwargs["task"], "seed": kwargs["seed"]}
         return record | failed(kwargs["threshold"], f"{type(error).__name__}: {error}")
 
 
@@ -403,23 +501,53 @@ def _provenance(report: dict) -> str:
     return text + "."
 
 
+def _peer_settings(name: str, peer: dict) -> str:
+    """One peer's line of the page's settings: what it is, and the values it runs with."""
+    h, cls = peer["hyperparams"], ALGOS[peer["algo"]][1]
+    policy, noise = h["policy_kwargs"], peer["action_noise_std"]
+    critics = f", n_critics {policy['n_critics']}" if "n_critics" in policy else ""
+    extra = "".join(f", {key} {h[key]}" for key in ("tau", "ent_coef") if key in h)
+    explore = "no action noise" if noise is None else f"Gaussian action noise std {noise}"
+    return (
+        f"- Peer `{name}`: {peer['library']} `{cls}` + `HerReplayBuffer` + `model.learn`, rl-baselines3-zoo's "
+        f"{peer['zoo']} (benchmarks/peer.py, PEERS): one update per env step after {_count(h['learning_starts'])} "
+        f"steps, batch {h['batch_size']}, {' x '.join(map(str, policy['net_arch']))} networks{critics}, "
+        f"learning rate {h['learning_rate']}, gamma {h['gamma']}{extra}, HER future k = "
+        f"{h['replay_buffer_kwargs']['n_sampled_goal']}, {explore}; the other keys {cls}'s defaults."
+    )
+
+
+def _columns(summary: dict) -> list[str]:
+    """One side's cells in the page's time-to-solve table."""
+    return [f"{summary['solved']} / {summary['runs']}", *(cell(summary[metric]) for metric in METRICS)]
+
+
+def ratio(summary: dict[str, dict], peers: list[str]) -> str:
+    """The best peer's median wall seconds over ours, naming that peer; '-' where ours or every
+    peer's median is unsolved."""
+    walls = {p: summary[p]["wall_s"]["median"] for p in peers if summary[p]["wall_s"]["median"] is not None}
+    ours = summary["ours"]["wall_s"]["median"]
+    if not walls or not ours:
+        return "-"
+    best = min(walls, key=walls.__getitem__)
+    return f"{walls[best] / ours:.1f}x ({best})"
+
+
 def page(report: dict, command: str) -> str:
     """The report as a results page: how it was made, then time to solve side by side."""
-    peer, ours = report["peer"], report["ours"]
+    peers, budget, ours = report["peers"], report["peer_budget"], report["ours"]
+    sides = ["ours", *peers]
     commits = sorted({r["commit"] for r in report["runs"] if r.get("commit")}) or ["not recorded"]
     lines = [
-        "# Results: the plain SB3 peer against octosweep",
+        "# Results: the plain SB3 peers against octosweep",
         "",
         "Generated by `python -m benchmarks.peer --page`; do not edit by hand.",
         "",
         f"- Command: `{command}`",
-        f"- Peer: stable-baselines3 {report['sb3_version']} `TD3` + `HerReplayBuffer` + `model.learn`, "
-        f"rl-baselines3-zoo's settings for goal envs (benchmarks/peer.py, PEER): one update per env step "
-        f"after {_count(peer['learning_starts'])} steps, batch {peer['batch_size']}, "
-        f"{' x '.join(map(str, peer['policy_kwargs']['net_arch']))} networks, HER future k = "
-        f"{peer['replay_buffer_kwargs']['n_sampled_goal']}; test success of the deterministic policy "
-        f"every {peer['eval_every']:,} env steps on {peer['eval_episodes']} episodes; at most "
-        f"{_count(peer['budget'])} env steps.",
+        *(_peer_settings(name, peer) for name, peer in peers.items()),
+        f"- Every peer: test success of the deterministic policy every {_count(budget['eval_every'])} env steps on "
+        f"{budget['eval_episodes']} episodes; at most {_count(budget['budget'])} env steps; learning_starts at least "
+        "the task's horizon (SB3's `HerReplayBuffer` samples only episodes that have ended).",
         f"- Ours: `python -m octosweep task=<task> goal_frame=absolute seed=<seed> "
         f"{' '.join(ours['overrides'])} stop.threshold={report['threshold']} epochs={ours['epochs']}`, "
         "the task's protocol otherwise; solved at the first epoch whose test success reaches the threshold "
@@ -433,21 +561,16 @@ def page(report: dict, command: str) -> str:
         "",
         "Median [25th, 75th percentile] over seeds; a run not solved counts as slower than every solved one, "
         "and a quantile that falls on unsolved runs shows '-'. Wall seconds include each side's evaluations. "
-        "Ratio: the peer's median wall seconds over ours.",
+        "Ratio: the best peer's median wall seconds (the lowest, that peer named) over ours.",
         "",
-        "| task | solved, peer | solved, ours | wall s, peer | wall s, ours | ratio | updates, peer | updates, ours "
-        "| env steps, peer | env steps, ours |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| task | "
+        + " | ".join(f"{c}, {side}" for side in sides for c in ("solved", "wall s", "updates", "env steps"))
+        + " | ratio |",
+        "|---" * (2 + 4 * len(sides)) + "|",
     ]
-    for task, sides in report["summary"].items():
-        p, o = sides["peer"], sides["ours"]
-        pw, ow = p["wall_s"]["median"], o["wall_s"]["median"]
-        ratio = f"{pw / ow:.1f}x" if pw and ow else "-"
-        lines.append(
-            f"| {task} | {p['solved']} / {p['runs']} | {o['solved']} / {o['runs']} | {cell(p['wall_s'])} "
-            f"| {cell(o['wall_s'])} | {ratio} | {cell(p['updates'])} | {cell(o['updates'])} "
-            f"| {cell(p['env_steps'])} | {cell(o['env_steps'])} |"
-        )
+    for task, summary in report["summary"].items():
+        cells = [c for side in sides for c in _columns(summary[side])]
+        lines.append(f"| {task} | {' | '.join(cells)} | {ratio(summary, list(peers))} |")
     lines += ["", "## Runs", "", "```", *(run_line(r) for r in report["runs"]), "```", ""]
     return "\n".join(lines)
 
@@ -458,38 +581,63 @@ def main() -> None:
     parser.add_argument(
         "--seeds", type=int, nargs="+", default=None, help="default 0 1 2 (the first only with --smoke)"
     )
+    parser.add_argument(
+        "--peers",
+        nargs="+",
+        choices=list(PEERS),
+        default=list(PEERS),
+        metavar="NAME",
+        help=f"of {', '.join(PEERS)} (default: all)",
+    )
     parser.add_argument("--threshold", type=float, default=0.9, help="test success that counts as solved")
-    parser.add_argument("--budget", type=int, default=30_000, help="the peer's env steps per run")
-    parser.add_argument("--eval-every", type=int, default=1000, help="the peer's env steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=10, help="the peer's episodes per evaluation")
+    parser.add_argument("--budget", type=int, default=30_000, help="each peer's env steps per run")
+    parser.add_argument("--eval-every", type=int, default=1000, help="the peers' env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="the peers' episodes per evaluation")
     parser.add_argument("--epochs", type=int, default=30, help="our epochs per run (the task's protocol)")
     parser.add_argument("--ours", nargs="+", default=OURS, help="our app's overrides (default: agent=her_td3)")
-    parser.add_argument("--parallel", type=int, default=2, help="runs at once (default 2: both sides of a seed)")
-    parser.add_argument("--smoke", action="store_true", help="a tiny budget: checks that it runs, measures nothing")
+    parser.add_argument(
+        "--parallel", type=int, default=2, help="runs at once (default 2: ours beside a peer, the peers in pairs)"
+    )
+    parser.add_argument(
+        "--smoke",
+        action="store_true",
+        help=f"tiny budgets, and tqc_push with a batch of {SMOKE_PUSH['batch_size']} and "
+        f"{' x '.join(map(str, SMOKE_PUSH['policy_kwargs']['net_arch']))} networks: checks that it runs, "
+        "measures nothing",
+    )
     parser.add_argument("--out", type=Path, default=None, help="the report (default reports/bench/peer.json)")
     parser.add_argument("--page", type=Path, default=None, help="also write the tables as DIR/README.md")
     args = parser.parse_args()
     out = args.out or (OUT.parent / "smoke" / OUT.name if args.smoke else OUT)
     seeds = args.seeds or SEEDS
+    chosen = list(dict.fromkeys(args.peers))
     if args.smoke:
         seeds = seeds[:1]
     peer_budget = {"budget": args.budget, "eval_every": args.eval_every, "eval_episodes": args.eval_episodes}
+    hyperparams: dict[str, dict] = {}
     ours_extra: list[str] = []
     if args.smoke:
-        peer_budget = {**SMOKE_PEER, "budget": f"T + {SMOKE_PEER_STEPS}", "learning_starts": "T + 1"}
+        peer_budget = {**SMOKE_PEER, "budget": f"T + {SMOKE_PEER_STEPS}"}
+        hyperparams = {name: {"learning_starts": "T + 1", **SMOKE_PEERS.get(name, {})} for name in PEERS}
         ours_extra = SMOKE_OURS
         args.epochs = 1
     ours = [*args.ours, *ours_extra]
+    peers = peers_as_run(hyperparams)
 
     jobs = []
     for task in args.tasks:
+        per_task = smoke_budget(task) if args.smoke else {}
         for seed in seeds:
-            jobs.append(
-                ("ours", {"task": task, "seed": seed, "threshold": args.threshold, "epochs": args.epochs, "ours": ours})
-            )
-            per_task = smoke_budget(task) if args.smoke else {}
-            jobs.append(("peer", {"task": task, "seed": seed, "threshold": args.threshold, **peer_budget, **per_task}))
-    settings = {"threshold": args.threshold, "peer": peer_budget, "ours": {"epochs": args.epochs, "overrides": ours}}
+            run = {"task": task, "seed": seed, "threshold": args.threshold}
+            jobs.append(("ours", {**run, "epochs": args.epochs, "ours": ours}))
+            jobs += [(name, {**run, **peer_budget, **hyperparams.get(name, {}), **per_task}) for name in chosen]
+    # Every peer's settings, chosen or not: invocations of other --peers may share the runs log.
+    settings = {
+        "threshold": args.threshold,
+        "peer_budget": peer_budget,
+        "peers": peers,
+        "ours": {"epochs": args.epochs, "overrides": ours},
+    }
     out.parent.mkdir(parents=True, exist_ok=True)
     finished_log = out.with_suffix(".runs.jsonl")
     finished = {(r["side"], r["task"], r["seed"]): r for r in load_finished(finished_log, settings)}
@@ -498,7 +646,7 @@ def main() -> None:
         print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {finished_log}; running the other {len(todo)}")
     load_before = os.getloadavg()
     commit = source_commit()
-    # Waves of --parallel jobs: with 2, the two sides of one seed start and end together.
+    # Waves of --parallel jobs: with 2, ours and a peer, or two peers, start and end together.
     with ProcessPoolExecutor(args.parallel, mp_context=multiprocessing.get_context("spawn")) as pool:
         for start in range(0, len(todo), args.parallel):
             for record in pool.map(run_job, todo[start : start + args.parallel]):
@@ -507,24 +655,22 @@ def main() -> None:
                 append_finished(finished_log, settings, record)
                 finished[(record["side"], record["task"], record["seed"])] = record
                 print(run_line(record), flush=True)
-    records = [finished[(kind, job["task"], job["seed"])] for kind, job in jobs]
+    records = [finished[(side, job["task"], job["seed"])] for side, job in jobs]
 
     summaries = {
         task: {
             side: summarize([r for r in records if r["task"] == task and r["side"] == side])
-            for side in ("peer", "ours")
+            for side in ("ours", *chosen)
         }
         for task in args.tasks
     }
-    import stable_baselines3
-
     report = {
         "threshold": args.threshold,
         "tasks": args.tasks,
         "seeds": seeds,
         "smoke": args.smoke,
-        "sb3_version": stable_baselines3.__version__,
-        "peer": {"algo": "td3", **PEER, "action_noise_std": NOISE_STD, **peer_budget},
+        "peers": {name: {**peers[name], "library": library(peers[name]["algo"])} for name in chosen},
+        "peer_budget": peer_budget,
         "ours": {"epochs": args.epochs, "overrides": ours},
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),

@@ -1,14 +1,18 @@
-"""The HER agents: stable-baselines3's DDPG, TD3 and SAC with what the thesis's agent adds.
+"""The HER agents: stable-baselines3's DDPG, TD3 and SAC and sb3-contrib's TQC and CrossQ,
+with what the thesis's agent adds.
 
 SB3 lacks four things of OpenAI baselines' HER agent (docs/environments.md, Agent and
-training protocol), added here in one gradient step shared by the three algorithms'
-subclasses:
+training protocol), added here to each algorithm's gradient step, on the machinery their
+subclasses share (:class:`HERMixin`):
 
 - an L2 penalty on the actor's actions (``action_l2``, on pi / max_u, max_u = 1 here);
-- the critic target clipped to ``[-1 / (1 - gamma), 0]`` (returns of -1/0 rewards);
+- the critic target clipped to ``[-1 / (1 - gamma), 0]`` (returns of -1/0 rewards; TQC's
+  target quantile by quantile, each being a return);
 - target networks updated by Polyak averaging once per cycle (:meth:`end_cycle`), not
-  after every gradient step (``agent.target_update=step`` gives SB3's every step);
-- gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``);
+  after every gradient step (``agent.target_update=step`` gives SB3's every step; CrossQ
+  has no target networks);
+- gradients combined across MPI ranks before every optimizer step (``comm.allreduce_grads``;
+  CrossQ's batch renormalisation statistics averaged too);
 - optionally (``agent.n_step`` > 1) n-step critic targets, whose rewards the replay buffer
   relabels step by step with the HER goal (octosweep.n_step) and whose next Q is discounted
   by gamma ** (steps).
@@ -23,16 +27,21 @@ from __future__ import annotations
 import weakref
 from abc import abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Union, cast
+from typing import TYPE_CHECKING, Any, ClassVar, Union, cast
 
 import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from omegaconf import DictConfig
+from sb3_contrib import TQC, CrossQ
+from sb3_contrib.common.torch_layers import BatchRenorm
+from sb3_contrib.common.utils import quantile_huber_loss
+from sb3_contrib.crossq.policies import CrossQPolicy
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.buffers import DictReplayBufferSamples
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor
 from stable_baselines3.common.utils import obs_as_tensor, polyak_update
 
 from envs.options import GoalFrame
@@ -74,6 +83,11 @@ class UpdateStats:
     mean_q: float
 
 
+# (trained network, its target) by attribute name; an algorithm without one of the targets
+# (SAC and TQC: the actor's; CrossQ: both) leaves that attribute unset.
+_TARGETS = (("critic", "critic_target"), ("actor", "actor_target"))
+
+
 class HERMixin:
     """The thesis's additions, mixed into an SB3 off-policy algorithm (before it in the MRO)."""
 
@@ -82,11 +96,11 @@ class HERMixin:
     targets_every_step: bool = False
     comm: Comm = LocalComm()
     normalizer: ObsGoalNormalizer  # set by configure_her
-    if TYPE_CHECKING:  # what the SB3 algorithm it is mixed into provides (DDPG, TD3 or SAC)
+    if TYPE_CHECKING:  # what the algorithm it is mixed into provides (DDPG, TD3, SAC, TQC or CrossQ)
         actor: Any
-        actor_target: Any
+        actor_target: Any  # DDPG and TD3 only
         critic: Any
-        critic_target: Any
+        critic_target: Any  # all but CrossQ
         policy: Any
         replay_buffer: Any
         device: th.device
@@ -115,10 +129,11 @@ class HERMixin:
 
     @property
     def networks(self) -> dict[str, th.nn.Module]:
-        """Every module whose parameters must agree across ranks."""
-        nets = {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
-        if getattr(self, "actor_target", None) is not None:
-            nets["actor_target"] = self.actor_target
+        """Every module whose parameters (and buffers) must agree across ranks."""
+        nets = {"actor": self.actor, "critic": self.critic}
+        for _, target in _TARGETS:
+            if getattr(self, target, None) is not None:
+                nets[target] = getattr(self, target)
         return nets
 
     def act(self, obs: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
@@ -161,9 +176,9 @@ class HERMixin:
 
     def update_targets(self) -> None:
         """Polyak-average the target networks towards the trained ones (by tau = 1 - polyak)."""
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        if getattr(self, "actor_target", None) is not None:
-            polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        for trained, target in _TARGETS:
+            if getattr(self, target, None) is not None:
+                polyak_update(getattr(self, trained).parameters(), getattr(self, target).parameters(), self.tau)
 
     @abstractmethod
     def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
@@ -283,24 +298,50 @@ class HerTD3(_DeterministicActorStep, TD3):
     """TD3 + HER under the thesis's protocol."""
 
 
-class HerSAC(HERMixin, SAC):
+class _MaxEntropyStep(HERMixin):
+    """SAC, TQC and CrossQ: a squashed Gaussian actor whose entropy coefficient is learned
+    towards a target entropy (or fixed), as their library code does it."""
+
+    if TYPE_CHECKING:  # what SAC, TQC and CrossQ provide
+        log_ent_coef: th.Tensor | None  # None: a fixed coefficient, ent_coef_tensor
+        ent_coef_optimizer: Any  # an optimizer of log_ent_coef, or None
+        ent_coef_tensor: th.Tensor
+        target_entropy: Any  # a float once set up
+
+    def _ent_coef(self) -> th.Tensor:
+        """The coefficient this gradient step uses: the learned one as it stands before this
+        step moves it, or the fixed one."""
+        if self.log_ent_coef is None:
+            return self.ent_coef_tensor
+        return th.exp(self.log_ent_coef.detach())
+
+    def _sample_and_step_ent_coef(self, batch: DictReplayBufferSamples) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """The actor's actions and log-probabilities on the batch, and the coefficient this step
+        uses, after which the learned coefficient takes its own step (SAC's and TQC's order)."""
+        actions_pi, log_prob = self.actor.action_log_prob(batch.observations)
+        log_prob = log_prob.reshape(-1, 1)
+        ent_coef = self._ent_coef()
+        self._step_ent_coef(log_prob)
+        return actions_pi, log_prob, ent_coef
+
+    def _step_ent_coef(self, log_prob: th.Tensor) -> None:
+        """Step the learned coefficient on the actor's ``log_prob`` (nothing, when fixed)."""
+        if self.ent_coef_optimizer is None:
+            return
+        assert self.log_ent_coef is not None  # the algorithms make both when the coefficient is learned
+        ent_loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
+        self.ent_coef_optimizer.zero_grad()
+        ent_loss.backward()
+        self.comm.allreduce_grads([cast(th.nn.Parameter, self.log_ent_coef)])
+        self.ent_coef_optimizer.step()
+
+
+class HerSAC(_MaxEntropyStep, SAC):
     """SAC + HER under the thesis's protocol (entropy coefficient tuned automatically)."""
 
     def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
         self._n_updates += 1
-        actions_pi, log_prob = self.actor.action_log_prob(batch.observations)
-        log_prob = log_prob.reshape(-1, 1)
-
-        if self.ent_coef_optimizer is not None:
-            assert self.log_ent_coef is not None  # SAC makes both when the coefficient is learned
-            ent_coef = th.exp(self.log_ent_coef.detach())
-            ent_loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
-            self.ent_coef_optimizer.zero_grad()
-            ent_loss.backward()
-            self.comm.allreduce_grads([cast(th.nn.Parameter, self.log_ent_coef)])
-            self.ent_coef_optimizer.step()
-        else:
-            ent_coef = self.ent_coef_tensor
+        actions_pi, log_prob, ent_coef = self._sample_and_step_ent_coef(batch)
 
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob(batch.next_observations)
@@ -318,14 +359,129 @@ class HerSAC(HERMixin, SAC):
         return UpdateStats(critic_loss.item(), actor_loss.item(), current_q[0].mean().item())
 
 
-HerAgent = Union[HerDDPG, HerTD3, HerSAC]
+class HerTQC(_MaxEntropyStep, TQC):
+    """TQC + HER under the thesis's protocol: SAC's actor, and critics of ``n_quantiles``
+    quantiles each whose target, the critics' next-state quantiles pooled, drops the top
+    ``top_quantiles_to_drop_per_net`` per critic against overestimation (sb3-contrib's
+    ``TQC.train``, step for step)."""
+
+    def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
+        self._n_updates += 1
+        actions_pi, log_prob, ent_coef = self._sample_and_step_ent_coef(batch)
+
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(batch.next_observations)
+            # (batch, critics, quantiles) -> (batch, all quantiles), sorted, the top ones dropped.
+            next_quantiles = self.critic_target(batch.next_observations, next_actions).flatten(1).sort(dim=1).values
+            kept = self.critic.quantiles_total - self.top_quantiles_to_drop_per_net * self.critic.n_critics
+            next_quantiles = next_quantiles[:, :kept] - ent_coef * next_log_prob.reshape(-1, 1)
+            target = self._clip_target(
+                batch.rewards + (1 - batch.dones) * _discounts(batch, self.gamma) * next_quantiles
+            )
+
+        current = self.critic(batch.observations, batch.actions)  # (batch, critics, quantiles)
+        # Every critic's quantiles against the same target quantiles (broadcast over critics).
+        critic_loss = quantile_huber_loss(current, target.unsqueeze(1), sum_over_quantiles=False)
+        self._optimize(self.critic, critic_loss)
+
+        q_pi = self.critic(batch.observations, actions_pi).mean(dim=2).mean(dim=1, keepdim=True)
+        actor_loss = (ent_coef * log_prob - q_pi).mean() + self.action_l2 * actions_pi.pow(2).mean()
+        self._optimize(self.actor, actor_loss)
+        # Q is the mean of a critic's quantiles: the critics' mean estimate.
+        return UpdateStats(critic_loss.item(), actor_loss.item(), current.mean().item())
+
+
+class MultiInputCrossQPolicy(CrossQPolicy):
+    """sb3-contrib's CrossQ policy (its actor and batch-renormalised critics) on a Dict
+    observation, which CrossQ's only policy, an MlpPolicy, does not take: the same networks
+    on a dict features extractor (SB3's CombinedExtractor by default, as its MultiInputPolicy
+    classes have; :func:`make_agent` gives it :class:`GoalInputs`, as to every agent)."""
+
+    def __init__(
+        self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Any, **kwargs: Any
+    ) -> None:
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+class HerCrossQ(_MaxEntropyStep, CrossQ):
+    """CrossQ + HER under the thesis's protocol: SAC without target networks, whose critics
+    renormalise their batches and see the current and the next states in one joint batch,
+    and whose actor steps every ``policy_delay`` updates (sb3-contrib's ``CrossQ.train``,
+    step for step)."""
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        **CrossQ.policy_aliases,
+        "MultiInputPolicy": MultiInputCrossQPolicy,
+    }
+
+    def configure_her(self, **kwargs: Any) -> None:
+        super().configure_her(**kwargs)
+        # Between gradient steps the batch renormalisation layers are in eval mode, as
+        # CrossQ.train leaves them: acting (rollouts, tests) normalises with their running
+        # statistics and does not move them.
+        self.actor.set_bn_training_mode(False)
+        self.critic.set_bn_training_mode(False)
+
+    def _average_running_stats(self, module: th.nn.Module) -> None:
+        """Give every rank the ranks' mean of ``module``'s running statistics, which each
+        moved by its own batch: the networks' buffers must agree across ranks as their
+        parameters do (``Comm.check_identical`` compares both)."""
+        if self.comm.size == 1:
+            return
+        stats = [
+            m.get_buffer(name) for m in module.modules() if isinstance(m, BatchRenorm) for name in ("ra_mean", "ra_var")
+        ]
+        mean = th.from_numpy(self.comm.allreduce_sum(th.cat(stats).numpy())) / self.comm.size
+        for stat, value in zip(stats, mean.split([s.numel() for s in stats]), strict=True):
+            stat.copy_(value)
+
+    def gradient_step(self, batch: DictReplayBufferSamples) -> UpdateStats:
+        self._n_updates += 1
+        ent_coef = self._ent_coef()
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(batch.next_observations)
+
+        # (s, a) and (s', a') in one pass in training mode: the critic's batch statistics are
+        # those of both together (CrossQ.train says why), and its running ones move by them.
+        n = len(batch.actions)
+        joint_obs = {key: th.cat([batch.observations[key], batch.next_observations[key]]) for key in batch.observations}
+        # (2 batch, critics), split and transposed as CrossQ.train lays them out: the gradients'
+        # sums over the batch then run over the same memory layout, so they agree to the bit.
+        self.critic.set_bn_training_mode(True)
+        q_values = th.cat(self.critic(joint_obs, th.cat([batch.actions, next_actions])), dim=1)
+        self.critic.set_bn_training_mode(False)
+        self._average_running_stats(self.critic)
+        current_q, next_q = th.split(q_values, n, dim=0)
+        with th.no_grad():
+            next_q = next_q.min(dim=1, keepdim=True).values - ent_coef * next_log_prob.reshape(-1, 1)
+            target = self._clip_target(batch.rewards + (1 - batch.dones) * _discounts(batch, self.gamma) * next_q)
+        critic_loss = 0.5 * th.stack([F.mse_loss(q, target) for q in current_q.T[..., None]]).sum()
+        self._optimize(self.critic, critic_loss)
+
+        actor_loss = float("nan")
+        if self._n_updates % self.policy_delay == 0:
+            self.actor.set_bn_training_mode(True)  # the actor's running statistics move by this batch
+            actions_pi, log_prob = self.actor.action_log_prob(batch.observations)
+            self.actor.set_bn_training_mode(False)
+            self._average_running_stats(self.actor)
+            log_prob = log_prob.reshape(-1, 1)
+            self._step_ent_coef(log_prob)
+            q_pi = th.cat(self.critic(batch.observations, actions_pi), dim=1).min(dim=1, keepdim=True).values
+            loss = (ent_coef * log_prob - q_pi).mean() + self.action_l2 * actions_pi.pow(2).mean()
+            self._optimize(self.actor, loss)
+            actor_loss = loss.item()
+        return UpdateStats(critic_loss.item(), actor_loss, current_q[:, 0].mean().item())
+
+
+HerAgent = Union[HerDDPG, HerTD3, HerSAC, HerTQC, HerCrossQ]
 ACTIVATIONS: dict[str, type[th.nn.Module]] = {
     "relu": th.nn.ReLU,
     "tanh": th.nn.Tanh,
     "elu": th.nn.ELU,
     "leaky_relu": th.nn.LeakyReLU,
 }
-_CLASSES = {"ddpg": HerDDPG, "td3": HerTD3, "sac": HerSAC}
+_CLASSES = {"ddpg": HerDDPG, "td3": HerTD3, "sac": HerSAC, "tqc": HerTQC, "crossq": HerCrossQ}
 
 
 def discount(agent_cfg: DictConfig, max_episode_steps: int) -> float:
@@ -367,12 +523,26 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         seed=seed,
         device="cpu",
     )
+    policy_kwargs = kwargs["policy_kwargs"]
     if algo == "td3":
         kwargs.update(
             policy_delay=agent.policy_delay,
             target_policy_noise=agent.target_policy_noise,
             target_noise_clip=agent.target_noise_clip,
         )
+    elif algo == "tqc":
+        kwargs.update(top_quantiles_to_drop_per_net=agent.top_quantiles_to_drop_per_net)
+        policy_kwargs.update(n_quantiles=agent.n_quantiles, n_critics=agent.n_critics)
+    elif algo == "crossq":
+        del kwargs["tau"]  # no target networks: CrossQ takes no tau
+        kwargs.update(policy_delay=agent.policy_delay)
+        policy_kwargs.update(
+            n_critics=agent.n_critics,
+            batch_norm_momentum=agent.batch_norm_momentum,
+            renorm_warmup_steps=agent.renorm_warmup_steps,
+        )
+        # CrossQ's own Adam betas, which its policy sets only where no optimizer_kwargs are given.
+        policy_kwargs["optimizer_kwargs"]["betas"] = (0.5, 0.999)
     model = _CLASSES[algo](**kwargs)
     model.configure_her(
         action_l2=agent.action_l2,

@@ -67,9 +67,9 @@ def train_app(cfg: DictConfig) -> float | None:
 def _train_or_skip(cfg: DictConfig, run_dir: RunDir) -> float | None:
     if run_dir.result() is not None:
         log.info("%s is finished; skipping it", run_dir.path)
-        reporter = open_trial(cfg.trial)
+        reporter = open_trial(cfg.trial, run_dir.path)
         if reporter is not None:  # a re-queued trial: its other seeds' pruning needs this one's curve
-            reporter.publish(reporter.curve(run_dir.records()), done=True)
+            reporter.publish(run_dir.records(), done=True)
     elif not mpi_run.maybe_relaunch(cfg):  # the ranks train it, or this process does
         if train(cfg, run_dir).size > 1:
             return None
@@ -100,9 +100,9 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
         set_random_seed(seed)
         trainer = Trainer(cfg, comm, seed)
         resume(cfg, run_dir, trainer)
-        reporter = open_trial(cfg.trial) if comm.rank == 0 else None
+        reporter = open_trial(cfg.trial, run_dir.path) if comm.rank == 0 else None
         if reporter is not None and trainer.records:  # resumed: the trial learns the epochs before
-            reporter.publish(reporter.curve(trainer.records))
+            reporter.publish(trainer.records)
         reason = epoch_loop(cfg, run_dir, trainer, Preemption(guard, comm), Stopper(cfg, comm, reporter))
         if reason == StopReason.preempted:
             end_preempted(guard, trainer)

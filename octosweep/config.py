@@ -8,11 +8,12 @@ range checks and raises a one-line ``ValueError`` naming the offending key.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, cast
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -30,6 +31,8 @@ class Algo(str, Enum):
     ddpg = "ddpg"
     td3 = "td3"
     sac = "sac"
+    tqc = "tqc"  # sb3-contrib's
+    crossq = "crossq"  # sb3-contrib's
 
 
 class Activation(str, Enum):
@@ -121,10 +124,23 @@ class AgentConfig:
     obs_clip: float = 200.0
     norm_eps: float = 0.01
     norm_clip: float = 5.0
-    # TD3 only.
+    # TD3 and CrossQ: the actor steps every this many updates (CrossQ's own 3 is
+    # conf/agent/her_crossq.yaml's).
     policy_delay: int = 2
+    # TD3 only.
     target_policy_noise: float = 0.2
     target_noise_clip: float = 0.5
+    # TQC only: quantiles per critic, and how many of each critic's top quantiles the target
+    # leaves out (sb3-contrib's defaults, the TQC paper's).
+    n_quantiles: int = 25
+    top_quantiles_to_drop_per_net: int = 2
+    # TQC and CrossQ: how many critics (sb3-contrib's default; TD3 and SAC keep SB3's 2).
+    n_critics: int = 2
+    # CrossQ only: the batch renormalisation layers' running-statistics rate, and the
+    # training steps they normalise by batch statistics alone before the running ones
+    # take part (sb3-contrib's defaults).
+    batch_norm_momentum: float = 0.01
+    renorm_warmup_steps: int = 100_000
 
 
 class EpisodeEnd(str, Enum):
@@ -275,6 +291,20 @@ def flatten(tree: Mapping[str, Any], prefix: str = "", hashable: bool = False) -
     return flat
 
 
+@functools.cache
+def schema_defaults(hashable: bool = False) -> dict[str, Any]:
+    """The schema's keys with a default, flattened (``hashable``: as :func:`flatten`'s). What
+    a run recorded before a key existed ran with: a key is added with the default that keeps
+    what came before (protocol.rollout_share=1, agent.n_step=1, agent.n_quantiles for the
+    agents that have no quantiles). Cached: read it, never change it."""
+    defaults: dict[str, Any] = {}
+    # Config's agent and task are MISSING (a config group picks them): their schemas apart.
+    for prefix, schema in (("", Config), ("agent.", AgentConfig), ("task.", TaskConfig)):
+        tree = OmegaConf.to_container(OmegaConf.structured(schema), throw_on_missing=False, enum_to_str=True)
+        defaults.update(flatten(cast(dict, tree), prefix, hashable))
+    return {key: value for key, value in defaults.items() if value != "???"}
+
+
 def run_dir_name(override_dirname: str) -> str:
     """A run directory's name from its overrides: readable while short, and hashed past 100
     characters (file names stop at 255 bytes); the same overrides always give the same name,
@@ -329,6 +359,11 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "agent.norm_eps": (lambda v: v > 0, "> 0"),
     "agent.norm_clip": (lambda v: v > 0, "> 0"),
     "agent.policy_delay": (lambda v: v >= 1, ">= 1"),
+    "agent.n_quantiles": (lambda v: v >= 1, ">= 1"),
+    "agent.top_quantiles_to_drop_per_net": (lambda v: v >= 0, ">= 0"),
+    "agent.n_critics": (lambda v: v >= 1, ">= 1"),
+    "agent.batch_norm_momentum": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "agent.renorm_warmup_steps": (lambda v: v >= 0, ">= 0"),
     "protocol.n_cycles": (lambda v: v >= 1, ">= 1"),
     "protocol.rollouts_per_cycle": (lambda v: v >= 1, ">= 1"),
     "protocol.rollout_share": (lambda v: 0 < v <= 1, "in (0, 1]"),
@@ -354,6 +389,13 @@ def validate(cfg: DictConfig) -> None:
         if not ok(value):
             raise ValueError(f"{key} must be {what}, got {value!r}")
     _validate_episode_end(cfg)
+    agent = cfg.agent
+    # TQC's target keeps n_quantiles - top_quantiles_to_drop_per_net of each critic's quantiles.
+    if plain(agent.algo) == Algo.tqc.value and agent.top_quantiles_to_drop_per_net >= agent.n_quantiles:
+        raise ValueError(
+            f"agent.top_quantiles_to_drop_per_net must be < agent.n_quantiles ({agent.n_quantiles}), "
+            f"got {agent.top_quantiles_to_drop_per_net!r}"
+        )
     if cfg.stop.beat_best is not None and not plain(cfg.objective.name).endswith("time_to_solve"):
         raise ValueError(
             "stop.beat_best needs objective.name=time_to_solve (it compares times to solve), "

@@ -32,7 +32,7 @@ from typing import Any, Mapping
 
 from omegaconf import DictConfig, OmegaConf
 
-from octosweep.config import CONF_DIR, ConfigChange, flatten
+from octosweep.config import CONF_DIR, ConfigChange, flatten, schema_defaults
 from octosweep.files import write_json, write_text
 from octosweep.provenance import NUMERIC_PACKAGES, source_commit, versions
 
@@ -145,7 +145,9 @@ def read_identity(run_dir: Path) -> tuple[RunIdentity, bool] | None:
     config_file, identity_file = run_dir / CONFIG_FILE, run_dir / IDENTITY_FILE
     if not config_file.exists():
         return None
-    values = training_values(OmegaConf.to_container(OmegaConf.load(config_file)))  # type: ignore[arg-type]
+    recorded = flatten(OmegaConf.to_container(OmegaConf.load(config_file)))  # type: ignore[arg-type]
+    # A key the schema gained since the run was recorded takes its default: what the run did.
+    values = training_values({**schema_defaults(), **recorded})
     if identity_file.exists():
         record = json.loads(identity_file.read_text())
         return RunIdentity(values, record["versions"], record.get("commit"), record.get("kept_changes", [])), False

@@ -167,9 +167,13 @@ PRUNER_STEP_UNITS = ("epoch", "wall_s", "cpu_s", "updates", "env_steps")
 MEMBERS_ATTR = "octosweep.members"
 
 
+MEMBER_ATTR_PREFIX = "octosweep.member_"
+
+
 def member_attr(member: int) -> str:
-    """Trial system attribute where member ``member``'s job publishes its per-epoch test success."""
-    return f"octosweep.member_{int(member)}"
+    """Trial system attribute where member ``member``'s job publishes its per-step test
+    success and its CPU seconds so far."""
+    return f"{MEMBER_ATTR_PREFIX}{int(member)}"
 
 
 def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
@@ -178,6 +182,8 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
     median uses ``n_startup_trials``, ``n_warmup_steps``; hyperband uses ``min_resource``,
     ``max_resource`` (an int or "auto"), ``reduction_factor``; missing keys take Optuna's
     defaults. Steps are epochs, or ``step_size`` of the cost ``step_unit`` (octosweep.trial).
+    With ``floor`` (and ``floor_step``), a trial whose value at a step from ``floor_step`` on
+    is at or below ``floor`` is cut as well, whatever the named pruner says.
     """
     import optuna
 
@@ -188,12 +194,19 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
         raise ValueError(f"hydra.sweeper.pruner.step_unit must be one of {PRUNER_STEP_UNITS}, got {step_unit!r}")
     if not float(step_size) > 0:
         raise ValueError(f"hydra.sweeper.pruner.step_size must be > 0, got {step_size!r}")
+    pruner: optuna.pruners.BasePruner
     if name == "none":
-        return optuna.pruners.NopPruner()
-    if name == "median":
+        pruner = optuna.pruners.NopPruner()
+    elif name == "median":
         median_keys = ("n_startup_trials", "n_warmup_steps")
-        return optuna.pruners.MedianPruner(**{k: spec[k] for k in median_keys if spec.get(k) is not None})
-    if name == "hyperband":
+        pruner = optuna.pruners.MedianPruner(**{k: spec[k] for k in median_keys if spec.get(k) is not None})
+    elif name == "hyperband":
         hyperband_keys = ("min_resource", "max_resource", "reduction_factor")
-        return optuna.pruners.HyperbandPruner(**{k: spec[k] for k in hyperband_keys if spec.get(k) is not None})
-    raise ValueError(f"unknown pruner {name!r}: choose none, median or hyperband")
+        pruner = optuna.pruners.HyperbandPruner(**{k: spec[k] for k in hyperband_keys if spec.get(k) is not None})
+    else:
+        raise ValueError(f"unknown pruner {name!r}: choose none, median or hyperband")
+    if spec.get("floor") is None:
+        return pruner
+    from octosweep.pruners import FloorPruner
+
+    return FloorPruner(pruner, float(spec["floor"]), int(spec.get("floor_step") or 1))

@@ -94,6 +94,16 @@ class Trainer:
         self.rollout_steps = min(self.T, max(2, round(protocol.rollout_share * self.T)))
         self.train_env = make_vector_env(cfg, protocol.rollouts_per_cycle)
         self.test_env = make_vector_env(cfg, protocol.n_test_rollouts)
+        # Each rollout slot of the replay buffer must hold a whole training episode (SB3's HER
+        # buffer cannot sample one whose start it has overwritten); checked after the envs,
+        # whose map errors come first.
+        slot = cfg.agent.buffer_size // protocol.rollouts_per_cycle
+        if slot <= self.rollout_steps:
+            raise ValueError(
+                f"agent.buffer_size must exceed protocol.rollouts_per_cycle ({protocol.rollouts_per_cycle}) x "
+                f"{self.rollout_steps} training steps an episode = {protocol.rollouts_per_cycle * self.rollout_steps}, "
+                f"got {cfg.agent.buffer_size}"
+            )
         spaces = cast(gym.spaces.Dict, self.train_env.observation_space).spaces
         agent = cfg.agent
         self.normalizer = ObsGoalNormalizer(

@@ -19,11 +19,13 @@ next epoch.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import optuna
 
 from octosweep.jobs import (
+    MEMBER_ATTR_PREFIX,
     MEMBERS_ATTR,
     PRUNER_ATTR,
     TRIAL_NUMBER_KEY,
@@ -54,12 +56,17 @@ class TrialReporter:
         how: str = "median",
         step_unit: str = "epoch",
         step_size: float = 1.0,
+        run: str | None = None,
     ) -> None:
         self.trial = trial
+        # The run this member trains: the study's budget counts each run once, however many
+        # trials publish it (a re-queued trial, or params asked twice, find a run done).
+        self.run = run or f"trial {trial.number}, member {member}"
         self.member, self.n_members, self.how = int(member), int(n_members), how
         self.step_unit, self.step_size = step_unit, float(step_size)
         self._storage = storage  # the trial's own: members publish through system attributes
         self._values: list[float] = []
+        self._cpu_s = 0.0  # what this member's run has cost so far (the study's budget counts it)
 
     @property
     def number(self) -> int:
@@ -72,12 +79,17 @@ class TrialReporter:
         except ValueError:  # no complete trial yet
             return None
 
-    def publish(self, values: Sequence[float], done: bool = False) -> None:
-        """This member's values of epochs 1..n (a resumed or finished run states its past)."""
+    def publish(self, records: Sequence[EpochRecord], done: bool = False) -> None:
+        """This member's curve (:meth:`curve`) and cost up to its newest epoch: a resumed or
+        finished run states its past."""
+        if records:
+            self._cpu_s = float(records[-1].cpu_s)
+        self._publish(self.curve(records), done)
+
+    def _publish(self, values: Sequence[float], done: bool) -> None:
         self._values = [float(v) for v in values]
-        self._storage.set_trial_system_attr(
-            self.trial._trial_id, member_attr(self.member), {"values": self._values, "done": bool(done)}
-        )
+        entry: dict[str, Any] = {"values": self._values, "done": bool(done), "cpu_s": self._cpu_s, "run": self.run}
+        self._storage.set_trial_system_attr(self.trial._trial_id, member_attr(self.member), entry)
 
     def curve(self, records: Sequence[EpochRecord]) -> list[float]:
         """The member's value at each pruner step its epochs have completed: each epoch's
@@ -95,14 +107,19 @@ class TrialReporter:
         return values
 
     def report_records(self, records: Sequence[EpochRecord]) -> None:
-        """Report every step that the newest of ``records`` completed (:meth:`report`)."""
+        """Report every step that the newest of ``records`` completed (:meth:`report`); an
+        epoch that completed none still publishes its cost."""
+        if records:
+            self._cpu_s = float(records[-1].cpu_s)
         values = self.curve(records)
+        if len(values) == len(self._values):
+            self._publish(self._values, done=False)
         for step in range(len(self._values) + 1, len(values) + 1):
             self.report(step, values[step - 1])
 
     def finish(self) -> None:
         """This member's run has ended: its last value stands for it at every later epoch."""
-        self.publish(self._values, done=True)
+        self._publish(self._values, done=True)
 
     def report(self, epoch: int, value: float) -> None:
         """Record ``value`` as this member's test success at step ``epoch`` (1, 2, ...); raise
@@ -111,7 +128,7 @@ class TrialReporter:
         A NaN is recorded as such (the pruner treats it as the worst value) rather than
         dropped, so that a diverging run is pruned instead of looking unobserved.
         """
-        self.publish([*self._values[: epoch - 1], float(value)])
+        self._publish([*self._values[: epoch - 1], float(value)], done=False)
         frozen = self._storage.get_trial(self.trial._trial_id)
         if PRUNED_AT_ATTR not in frozen.system_attrs:
             group = group_values(frozen.system_attrs, self.n_members, epoch)
@@ -145,9 +162,25 @@ def group_values(system_attrs: Mapping[str, Any], n_members: int, epoch: int) ->
     return values
 
 
-def open_trial(trial_cfg: Mapping[str, Any] | None) -> TrialReporter | None:
-    """Attach this job to the sweeper's trial named by ``trial_cfg``; None outside an Optuna
-    sweep. A job without ``trial.member`` is its trial's only member."""
+def member_costs(system_attrs: Mapping[str, Any], number: int = -1) -> dict[str, float]:
+    """CPU seconds each of trial ``number``'s members has published so far, by the run it
+    trains (a member that did not say which: by trial and member)."""
+    return {
+        str(entry.get("run") or f"trial {number}, {key}"): float(entry.get("cpu_s", 0.0))
+        for key, entry in system_attrs.items()
+        if key.startswith(MEMBER_ATTR_PREFIX) and isinstance(entry, Mapping)
+    }
+
+
+def trial_cpu_s(system_attrs: Mapping[str, Any]) -> float:
+    """CPU seconds a trial's members' runs have spent so far."""
+    return sum(member_costs(system_attrs).values())
+
+
+def open_trial(trial_cfg: Mapping[str, Any] | None, run: str | Path | None = None) -> TrialReporter | None:
+    """Attach this job (training the run in ``run``) to the sweeper's trial named by
+    ``trial_cfg``; None outside an Optuna sweep. A job without ``trial.member`` is its
+    trial's only member."""
     if trial_cfg is None or trial_cfg.get("storage") is None:
         return None
     if trial_cfg.get("study_name") is None or trial_cfg.get("number") is None:
@@ -162,6 +195,7 @@ def open_trial(trial_cfg: Mapping[str, Any] | None) -> TrialReporter | None:
     members = study.user_attrs.get(MEMBERS_ATTR) or {"members": [""], "aggregate": "median"}
     member = trial_cfg.get("member")
     trial = optuna.trial.Trial(study, trial_id)
+    where = None if run is None else str(Path(run).absolute())
     if member is None:
-        return TrialReporter(trial, storage, 0, 1, members["aggregate"], **steps)
-    return TrialReporter(trial, storage, int(member), len(members["members"]), members["aggregate"], **steps)
+        return TrialReporter(trial, storage, 0, 1, members["aggregate"], **steps, run=where)
+    return TrialReporter(trial, storage, int(member), len(members["members"]), members["aggregate"], **steps, run=where)

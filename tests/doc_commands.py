@@ -9,7 +9,8 @@ nothing here is overwritten. The budget is shrunk where a command trains:
 - ``python -m octosweep ...`` and ``python -m octosweep.worker ...`` get tiny-budget overrides
   appended (and 2 trials for a search);
 - ``make sweep|repro|tune`` get them through the Makefile's ``ARGS``, and the benchmark
-  targets ``BENCH_ARGS=--smoke`` (``python -m benchmarks.peer`` gets ``--smoke``);
+  targets ``BENCH_ARGS=--smoke`` (``python -m benchmarks.peer`` and ``benchmarks.tuners`` get
+  ``--smoke``);
 - placeholders are filled in: ``<run>`` with the first run directory that matches, and the
   example PostgreSQL URL with a real server started for the run (skipped, and said so,
   where Debian's postgresql is not installed);
@@ -141,7 +142,7 @@ def shrink(text: str) -> str:
             extra = [*TINY, *(TINY_SEARCH if target == "tune" else []), *TINY_GRID.get(target, [])]
             return f"{text} ARGS={shlex.quote(' '.join(extra))}"
         return text
-    if words[1:3] == ["-m", "benchmarks.peer"] and "--smoke" not in words:
+    if words[1:2] == ["-m"] and words[2:3] in (["benchmarks.peer"], ["benchmarks.tuners"]) and "--smoke" not in words:
         return f"{text} --smoke"
     # A worker (octosweep.worker) takes the app's overrides.
     if "-m" in words and {"octosweep", "octosweep.worker"} & set(words) and "--help" not in words:

@@ -2,7 +2,8 @@
 
 Its objective is a cheap deterministic function of its params, reported per "epoch" to the
 trial through octosweep.trial the way the training app does it (save the epoch, then let
-optuna.TrialPruned propagate). ``record_dir`` gets one empty file per run,
+optuna.TrialPruned propagate); each epoch "costs" ``epoch_cpu_s`` CPU seconds.
+``record_dir`` gets one empty file per run,
 ``<trial number>-<pid>``, so that tests can see which process ran which trial and when a
 trial has started. ``optuna_toy_app.py --worker [overrides]`` runs it as a worker of a
 study (octosweep.worker), as ``python -m octosweep.worker`` runs the training app.
@@ -19,6 +20,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from octosweep.run_files import EpochRecord
 from octosweep.trial import open_trial
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,22 +48,23 @@ def objective(cfg: DictConfig) -> float:
 
 @hydra.main(version_base=None, config_path="optuna_toy_conf", config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    reporter = open_trial(cfg.trial)
+    reporter = open_trial(cfg.trial, HydraConfig.get().runtime.output_dir)
     if cfg.record_dir is not None:
         Path(cfg.record_dir).mkdir(parents=True, exist_ok=True)
         (Path(cfg.record_dir) / f"{cfg.trial.number}-{os.getpid()}").touch()
     if cfg.fail_above is not None and cfg.x > cfg.fail_above:
         raise RuntimeError(f"x = {cfg.x} > fail_above = {cfg.fail_above}")
     out = Path(HydraConfig.get().runtime.output_dir)
-    value = float("nan")
+    value, records = float("nan"), []
     for epoch in range(cfg.epochs):
         time.sleep(cfg.epoch_s)
         # A learning curve that rises to the objective: the ranking of trials is the same
         # at every epoch, which is what a median pruner compares.
         value = objective(cfg) * (epoch + 1) / cfg.epochs
         (out / "epoch.txt").write_text(f"{epoch}\n")
+        records.append(EpochRecord(epoch + 1, 0, 0, 0.0, value, 0.0, 0.0, 0.0, 0.0, 0.0, (epoch + 1) * cfg.epoch_cpu_s))
         if reporter is not None:
-            reporter.report(epoch + 1, value)
+            reporter.report_records(records)
     if reporter is not None:
         reporter.finish()
     return None if cfg.return_none else value

@@ -57,8 +57,9 @@ def test_actor_loss_carries_the_action_l2_penalty():
     assert stats.actor_loss == pytest.approx(expected.item(), rel=1e-5)
 
 
-def test_targets_move_once_per_cycle_by_polyak():
-    trainer = filled(make_trainer("agent.polyak=0.9"))
+@pytest.mark.parametrize("algo", ["her_ddpg", "her_tqc"])
+def test_targets_move_once_per_cycle_by_polyak(algo):
+    trainer = filled(make_trainer(f"agent={algo}", "agent.polyak=0.9"))
     agent = trainer.agent
     before = [p.clone() for p in agent.critic_target.parameters()]
     agent.train_batches(3, 16)
@@ -68,8 +69,9 @@ def test_targets_move_once_per_cycle_by_polyak():
         assert th.allclose(new, 0.9 * old + 0.1 * main, atol=1e-6)
 
 
-def test_targets_move_after_every_step_with_target_update_step():
-    trainer = filled(make_trainer("agent.polyak=0.9", "agent.target_update=step"))
+@pytest.mark.parametrize("algo", ["her_ddpg", "her_tqc"])
+def test_targets_move_after_every_step_with_target_update_step(algo):
+    trainer = filled(make_trainer(f"agent={algo}", "agent.polyak=0.9", "agent.target_update=step"))
     agent = trainer.agent
     before = [p.clone() for p in agent.critic_target.parameters()]
     agent.train_batches(1, 16)
@@ -78,6 +80,62 @@ def test_targets_move_after_every_step_with_target_update_step():
     after_step = [p.clone() for p in agent.critic_target.parameters()]
     agent.end_cycle()  # the steps did it: the cycle's end adds nothing
     assert all(th.equal(a, b) for a, b in zip(after_step, agent.critic_target.parameters(), strict=True))
+
+
+def twins(common: tuple[str, ...], first: tuple[str, ...], second: tuple[str, ...]) -> tuple[Trainer, Trainer]:
+    """Two trainers in one state (the second loaded from the first's checkpoint, after a
+    rollout), of the ``common`` overrides and then each its own."""
+    a = filled(make_trainer(*common, *first))
+    b = make_trainer(*common, *second)
+    b.load_state_dict(a.state_dict())
+    return a, b
+
+
+@pytest.mark.parametrize("algo", ["her_tqc", "her_crossq"])
+def test_contrib_agents_clip_every_target_quantile_to_the_return_range(algo):
+    # Rewards of +100 on unended transitions put every target (each TQC quantile) above 0,
+    # so clipped they are all 0: the step of an unclipped agent whose targets are 0 exactly
+    # (reward 0 on ended transitions), bit for bit. gamma = 1/2: the range's floor is -2.
+    clipped, unclipped = twins((f"agent={algo}", "agent.policy_delay=1"), (), ("agent.clip_target=false",))
+    data = batch(clipped)
+    high = data._replace(rewards=th.full_like(data.rewards, 100.0), dones=th.zeros_like(data.dones))
+    zero = data._replace(rewards=th.zeros_like(data.rewards), dones=th.ones_like(data.dones))
+    steps = []
+    for trainer, data in ((clipped, high), (unclipped, zero)):
+        th.manual_seed(0)
+        steps.append(trainer.agent.gradient_step(data))
+    assert steps[0] == steps[1]
+    unclipped_state = unclipped.agent.policy.state_dict()
+    for name, value in clipped.agent.policy.state_dict().items():
+        assert th.equal(value, unclipped_state[name]), name
+    th.manual_seed(0)
+    assert unclipped.agent.gradient_step(high).critic_loss > 100 * steps[1].critic_loss  # unclipped: far off
+
+
+@pytest.mark.parametrize("algo", ["her_tqc", "her_crossq"])
+def test_contrib_agents_actor_loss_carries_the_action_l2_penalty(algo):
+    penalised, plain = twins(
+        (f"agent={algo}", "agent.policy_delay=1"), ("agent.action_l2=3.0",), ("agent.action_l2=0",)
+    )
+    data = batch(penalised)
+    actions = []
+    actor = penalised.agent.actor
+    draw = actor.action_log_prob
+
+    def recording(obs):  # the actions the actor loss is on: those drawn for the batch's own observations
+        pi, log_prob = draw(obs)
+        if obs is data.observations:
+            actions.append(pi.detach())
+        return pi, log_prob
+
+    actor.action_log_prob = recording
+    steps = []
+    for trainer in (penalised, plain):
+        th.manual_seed(0)
+        steps.append(trainer.agent.gradient_step(data))
+    assert steps[0].critic_loss == steps[1].critic_loss  # the penalty is the actor's alone
+    [pi] = actions
+    assert steps[0].actor_loss == pytest.approx(steps[1].actor_loss + 3.0 * pi.pow(2).mean().item(), rel=1e-5)
 
 
 def test_activation_and_raw_observations_are_settings():

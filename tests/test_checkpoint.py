@@ -54,7 +54,7 @@ def optimizers(agent) -> dict[str, th.optim.Optimizer]:
     return found
 
 
-@pytest.mark.parametrize("algo", ["her_ddpg", "her_td3", "her_sac"])
+@pytest.mark.parametrize("algo", ["her_ddpg", "her_td3", "her_sac", "her_tqc", "her_crossq"])
 def test_a_resumed_trainer_is_the_saved_one(tmp_path, algo):
     cfg = compose(*TINY, f"agent={algo}")
     saved = Trainer(cfg, LocalComm(), seed=0)
@@ -65,10 +65,11 @@ def test_a_resumed_trainer_is_the_saved_one(tmp_path, algo):
     resumed.load_state_dict(run_dir.load_checkpoint())
 
     a, b = saved.agent, resumed.agent
-    assert_same(a.policy.state_dict(), b.policy.state_dict(), "policy")  # actor, critics and targets
+    # Actor, critics and targets (CrossQ's batch renormalisation statistics and step counts too).
+    assert_same(a.policy.state_dict(), b.policy.state_dict(), "policy")
     for name, optimizer in optimizers(a).items():
         assert_same(optimizer.state_dict(), optimizers(b)[name].state_dict(), name)
-    if algo == "her_sac":
+    if algo in ("her_sac", "her_tqc", "her_crossq"):
         assert th.equal(a.log_ent_coef, b.log_ent_coef) and a.log_ent_coef.item() != 0.0  # trained, then restored
         # Restored in place: the entropy optimizer still steps the coefficient SAC reads.
         assert b.ent_coef_optimizer.param_groups[0]["params"][0] is b.log_ent_coef
@@ -79,7 +80,7 @@ def test_a_resumed_trainer_is_the_saved_one(tmp_path, algo):
     assert a.replay_buffer.pos == b.replay_buffer.pos > 0 and b.replay_buffer.valid_indices().size > 0
 
     # The same gradient step from both (same batch, same noise) leaves the same networks:
-    # optimizer moments, TD3's actor delay and SAC's coefficient all took part.
+    # optimizer moments, TD3's and CrossQ's actor delay and the entropy coefficient all took part.
     th.manual_seed(1)
     np.random.seed(1)
     batch = a.replay_buffer.sample(16, env=a.normalizer)

@@ -1,13 +1,18 @@
 """The pipeline's shortcuts give what SB3's own code gives, bit for bit: replay sampling
-with HER relabelling, the observation normaliser, the policy's actions and the gradient step."""
+with HER relabelling, the observation normaliser, the policy's actions and the gradient step
+(sb3-contrib's TQC and CrossQ: their own train())."""
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 import torch.nn.functional as F
 from conftest import TINY
+from sb3_contrib import TQC, CrossQ
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import obs_as_tensor
 
 from octosweep.config import compose
@@ -253,3 +258,103 @@ def test_gradient_step_is_sb3_modules_step(algo: str, n_step: int) -> None:
         for a, b in ((ours.actor, reference.actor), (ours.critic, reference.critic)):
             sa, sb = a.optimizer.state_dict()["state"], b.optimizer.state_dict()["state"]
             assert all(th.equal(sa[i][k], sb[i][k]) for i in sa for k in sa[i])
+
+
+class FeatureSpaces(gym.Env):
+    """An env of spaces alone, for an algorithm that is built and never stepped: a Box of
+    what the networks see (GoalInputs' flat features) and the task's actions."""
+
+    def __init__(self, size: int, action_space: gym.spaces.Box) -> None:
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.action_space = action_space
+
+
+# What a policy's constructor parameters say of its input, which the reference's MlpPolicy has its own of.
+DICT_INPUT = (
+    "observation_space",
+    "action_space",
+    "lr_schedule",
+    "features_extractor_class",
+    "features_extractor_kwargs",
+)
+# The algorithm's own settings besides gamma and the learning rate.
+SETTINGS = {TQC: ("tau", "top_quantiles_to_drop_per_net"), CrossQ: ("policy_delay",)}
+
+
+def contrib_reference(agent) -> TQC | CrossQ:
+    """sb3-contrib's algorithm of ``agent`` (TQC or CrossQ) with its own MlpPolicy on the
+    flat features ``agent``'s networks see (CrossQ.train cannot take Dict observations: it
+    concatenates observations with torch.cat), with ``agent``'s settings, weights,
+    optimizer states and entropy coefficient."""
+    library = TQC if isinstance(agent, TQC) else CrossQ
+    policy_kwargs = {k: v for k, v in agent.policy._get_constructor_parameters().items() if k not in DICT_INPUT}
+    reference = library(
+        "MlpPolicy",
+        FeatureSpaces(agent.actor.features_extractor.features_dim, agent.action_space),
+        learning_rate=agent.learning_rate,
+        learning_starts=0,
+        gamma=agent.gamma,
+        policy_kwargs=policy_kwargs,
+        device="cpu",
+        **{name: getattr(agent, name) for name in SETTINGS[library]},
+    )
+    reference.policy.load_state_dict(agent.policy.state_dict())  # strict: the same modules, named alike
+    for name in ("actor", "critic"):
+        getattr(reference, name).optimizer.load_state_dict(getattr(agent, name).optimizer.state_dict())
+    reference.ent_coef_optimizer.load_state_dict(agent.ent_coef_optimizer.state_dict())
+    with th.no_grad():
+        reference.log_ent_coef.copy_(agent.log_ent_coef)
+    reference.set_logger(Logger(folder=None, output_formats=[]))  # train() records its losses there
+    return reference
+
+
+def assert_same_training_state(ours, reference) -> None:
+    """Networks (targets and batch renormalisation statistics included), optimizers,
+    entropy coefficient and update count, bit for bit."""
+    for name, value in ours.policy.state_dict().items():
+        assert th.equal(value, reference.policy.state_dict()[name]), name
+    for name in ("actor.optimizer", "critic.optimizer", "ent_coef_optimizer"):
+        a = ours.get_parameters()[name]
+        b = reference.get_parameters()[name]
+        assert a["param_groups"] == b["param_groups"], name
+        assert all(th.equal(a["state"][i][k], b["state"][i][k]) for i in a["state"] for k in a["state"][i]), name
+    assert th.equal(ours.log_ent_coef, reference.log_ent_coef)
+    assert ours._n_updates == reference._n_updates
+
+
+@pytest.mark.parametrize("algo, n_step", [("her_tqc", 1), ("her_tqc", 3), ("her_crossq", 1), ("her_crossq", 3)])
+def test_gradient_step_is_sb3_contribs_train(algo: str, n_step: int) -> None:
+    # train() lacks the action L2 and the target clipping (off here), moves TQC's targets
+    # after every step (target_update=step here) and sets every optimizer's learning rate to
+    # the actor's (critic_lr is the same by default).
+    trainer = filled(
+        2, f"agent={algo}", "agent.action_l2=0", "agent.clip_target=false", "agent.target_update=step",
+        f"agent.n_step={n_step}",
+    )  # fmt: skip
+    ours = trainer.agent
+    reference = contrib_reference(ours)
+    features = ours.actor.features_extractor
+    sample = ours.replay_buffer.sample
+    actor_steps = 0
+    for step in range(4):  # CrossQ's actor steps at the third (policy_delay 3)
+        batch = sample(16)
+        flat = ReplayBufferSamples(
+            features(batch.observations), batch.actions, features(batch.next_observations),
+            batch.dones, batch.rewards, batch.discounts,
+        )  # fmt: skip
+        ours.replay_buffer.sample = lambda *_, batch=batch, **__: batch  # train_batches samples it
+        reference.replay_buffer.sample = lambda *_, flat=flat, **__: flat  # and so does train()
+        th.manual_seed(step)  # the actor's draws
+        [stats] = ours.train_batches(1, 16)
+        th.manual_seed(step)
+        reference.train(gradient_steps=1, batch_size=16)
+        logged = dict(reference.logger.name_to_value)
+        reference.logger.dump()  # clears them
+        assert stats.critic_loss == logged["train/critic_loss"]
+        if "train/actor_loss" in logged:
+            assert stats.actor_loss == logged["train/actor_loss"]
+            actor_steps += 1
+        else:
+            assert np.isnan(stats.actor_loss)  # CrossQ's delayed actor
+        assert_same_training_state(ours, reference)
+    assert actor_steps == (4 if algo == "her_tqc" else 1)

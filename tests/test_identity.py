@@ -10,6 +10,7 @@ import optuna
 import pandas as pd
 import pytest
 from conftest import TINY, run_command, run_job
+from omegaconf import OmegaConf
 
 from octosweep.identity import ConfigChanged, RunIdentity, read_identity, training_values
 
@@ -96,6 +97,18 @@ def test_a_legacy_run_is_compared_by_its_config_yaml(tmp_path):
     (run_dir / "identity.json").unlink()
     with pytest.raises(ConfigChanged, match=r"agent.actor_lr: 0.001 -> 0.002"):
         run_job(run_dir, *TINY, "epochs=1", "agent.actor_lr=0.002")
+
+
+def test_a_key_added_to_the_schema_since_a_run_takes_its_default_there(tmp_path):
+    run_dir = tmp_path / "run"
+    run_job(run_dir, *TINY, "epochs=1")
+    config = OmegaConf.load(run_dir / "config.yaml")
+    del config.agent.n_quantiles  # a run recorded before the key existed
+    OmegaConf.save(config, run_dir / "config.yaml")
+    run_job(run_dir, *TINY, "epochs=1")  # the same config: the finished run is kept
+    assert json.loads((run_dir / "result.json").read_text())["status"] == "complete"
+    with pytest.raises(ConfigChanged, match=r"agent.n_quantiles: 25 -> 5"):
+        run_job(run_dir, *TINY, "epochs=1", "agent.n_quantiles=5")
 
 
 def test_a_requeued_trial_member_finds_its_run_and_a_changed_one_stops(tmp_path):

@@ -24,8 +24,8 @@ from optuna.distributions import CategoricalDistribution, FloatDistribution, Int
 from optuna.trial import TrialState
 from optuna_toy_app import objective, sweep_command, sweep_env
 
-from hydra_plugins.octosweep_optuna_sweeper._impl import counted, trial_outcome
-from hydra_plugins.octosweep_optuna_sweeper._sampler import TrialSeededRandomSampler
+from hydra_plugins.octosweep_optuna_sweeper._impl import counted, spent_cpu_s, trial_outcome
+from hydra_plugins.octosweep_optuna_sweeper._sampler import TrialSeededRandomSampler, TrialSeededTPESampler
 from hydra_plugins.octosweep_optuna_sweeper._search_space import format_value, parse_search_space
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -121,6 +121,23 @@ def test_trial_outcome(ret, state, value):
     assert trial_outcome(ret)[:2] == (state, value)
 
 
+def test_the_budget_counts_each_run_once_whichever_trials_published_it():
+    def trial(number: int, *members: tuple[str, float]) -> optuna.trial.FrozenTrial:
+        attrs = {f"octosweep.member_{m}": {"values": [], "done": True, "cpu_s": c, "run": r}
+                 for m, (r, c) in enumerate(members)}  # fmt: skip
+        frozen = optuna.trial.create_trial(state=TrialState.COMPLETE, value=0.0, system_attrs=attrs)
+        frozen.number = number
+        return frozen
+
+    killed = trial(0, ("/runs/a", 10.0), ("/runs/b", 4.0))  # b was killed at 4 CPU s
+    retry = trial(1, ("/runs/a", 10.0), ("/runs/b", 9.0))  # a found done, b resumed to its end
+    twice = trial(2, ("/runs/a", 10.0), ("/runs/b", 9.0))  # the same params asked again
+    assert spent_cpu_s([killed, retry, twice]) == 10.0 + 9.0
+    assert spent_cpu_s([killed, trial(3, ("/runs/c", 2.5))]) == 16.5
+    # Members that do not name their run count per trial and member.
+    assert spent_cpu_s([trial(n, ("", 3.0), ("", 1.0)) for n in (4, 5)]) == 8.0
+
+
 def test_random_sampler_draws_depend_on_trial_number_only():
     def draws(n_trials: int) -> list:
         study = optuna.create_study(sampler=TrialSeededRandomSampler(seed=3))
@@ -130,6 +147,24 @@ def test_random_sampler_draws_depend_on_trial_number_only():
     first, again = draws(3), draws(5)
     assert again[:3] == first  # a resumed or second process does not replay trial 0's draws...
     assert len({p["x"] for p in again}) == 5  # ...and the trials differ from each other
+
+
+@pytest.mark.parametrize("seeded_per_trial", [False, True])
+def test_a_resumed_tpe_study_does_not_ask_again_for_its_first_params(seeded_per_trial):
+    def sampler() -> optuna.samplers.BaseSampler:  # a new one per process, as each sweeper start makes
+        if seeded_per_trial:
+            return TrialSeededTPESampler(0, n_startup_trials=5)
+        return optuna.samplers.TPESampler(seed=0, n_startup_trials=5)
+
+    storage = optuna.storages.InMemoryStorage()
+    for _ in range(2):  # the study, then the same command again
+        study = optuna.create_study(study_name="s", storage=storage, sampler=sampler(), load_if_exists=True)
+        study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=2)
+    xs = [t.params["x"] for t in study.trials]
+    # Optuna's TPE seeded once per process replays its start-up draws: trial 2 is trial 0.
+    assert (xs[2] == xs[0]) is not seeded_per_trial
+    if seeded_per_trial:
+        assert len(set(xs)) == 4
 
 
 # --- end to end -----------------------------------------------------------------------
@@ -290,11 +325,13 @@ def test_the_pruner_judges_a_trials_seeds_by_their_median(tmp_path):
         assert (t.state == TrialState.PRUNED) == below, (t.number, t.intermediate_values, done)
         if t.state == TrialState.COMPLETE:
             assert t.value == pytest.approx(toy_value(t.params, seed=1001))
-            assert t.user_attrs == {f"seed={s}": pytest.approx(toy_value(t.params, seed=s)) for s in (1000, 1001, 1002)}
+            members = {f"seed={s}": pytest.approx(toy_value(t.params, seed=s)) for s in (1000, 1001, 1002)}
+            assert t.user_attrs == {**members, "cpu_s": 9.0}  # 3 seeds x 3 epochs of 1 CPU s
             done.append(first)
         else:  # seeds 1000 and 1001 had finished; the third stopped at the cut
             assert list(t.intermediate_values) == [1]
-            assert sorted(t.user_attrs) == ["seed=1000", "seed=1001"]
+            assert sorted(t.user_attrs) == ["cpu_s", "seed=1000", "seed=1001"]
+            assert t.user_attrs["cpu_s"] == 3 + 3 + 1  # a pruned trial's cost counts too
 
 
 def test_a_trial_spans_variants_and_seeds(tmp_path):
@@ -316,10 +353,26 @@ def test_a_trial_spans_variants_and_seeds(tmp_path):
             for layers in (1, 3)
             for seed in (1000, 1001)
         }
-        assert t.user_attrs == pytest.approx(expected)
+        assert {k: v for k, v in t.user_attrs.items() if k != "cpu_s"} == pytest.approx(expected)
         assert t.value == pytest.approx(statistics.mean(expected.values()))
+        assert t.user_attrs["cpu_s"] == 4 * 2 * 1.0  # 4 members, 2 epochs of epoch_cpu_s
         # The epoch-2 value the pruner saw: the members' mean (the toy curve ends at its value).
         assert t.intermediate_values[2] == pytest.approx(t.value)
+
+
+def test_a_cpu_budget_ends_the_study_once_its_trials_have_spent_it(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    # Each trial costs 3 CPU s (3 epochs of 1): trials 0-2 start below the budget of 7.
+    args = (*COMMON, "hydra.sweeper.n_trials=10", "hydra.sweeper.max_cpu_s=7", "epochs=3", "epoch_cpu_s=1")
+    proc = run_sweep(sweep_dir, *args)
+    trials = load(sweep_dir).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 3
+    assert [t.user_attrs["cpu_s"] for t in trials] == [3.0, 3.0, 3.0]
+    assert "the study's 7 CPU s (hydra.sweeper.max_cpu_s) are spent" in proc.stdout
+    run_sweep(sweep_dir, *args)  # the same command again: the budget stays spent
+    assert len(load(sweep_dir).trials) == 3
+    run_sweep(sweep_dir, *args[:-3], "hydra.sweeper.max_cpu_s=10", "epochs=3")  # a larger budget goes on
+    assert len(load(sweep_dir).trials) == 4
 
 
 def test_enqueued_trials_run_first_and_once_per_study(tmp_path):

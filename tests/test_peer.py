@@ -1,19 +1,23 @@
-"""benchmarks/peer.py: the SB3 peer's record, the time-to-solve summary, reading result.json."""
+"""benchmarks/peer.py: the peers' records (TD3 and TQC), the time-to-solve summary, reading result.json,
+the runs log and the page."""
 
 from __future__ import annotations
 
+import copy
 import json
 
 import pytest
 
 from analysis.stats import solved_quantile as quantile
 from benchmarks.peer import (
+    PEERS,
     append_finished,
     load_finished,
     make_env,
     ours_overrides,
     page,
     peer_run,
+    peers_as_run,
     read_result,
     summarize,
     table,
@@ -29,12 +33,15 @@ RESULT = {
     "seed": 0,
 }
 
-# The peer at a size that trains in a second.
+# A peer at a size that trains in a second.
 TINY_PEER = {"batch_size": 16, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}}
+# One of each algo: TD3 with its action noise, TQC with its entropy.
+TINY_PEERS = ["td3", "tqc_reach"]
 
 
-def tiny_peer_run(threshold: float) -> dict:
+def tiny_peer_run(peer: str, threshold: float) -> dict:
     return peer_run(
+        peer,
         "random_direction",
         seed=0,
         threshold=threshold,
@@ -46,8 +53,10 @@ def tiny_peer_run(threshold: float) -> dict:
     )
 
 
-def check_record(record: dict, threshold: float) -> None:
-    assert record["side"] == "peer" and record["task"] == "random_direction" and record["seed"] == 0
+def check_record(record: dict, peer: str, threshold: float) -> None:
+    assert record["side"] == peer and record["task"] == "random_direction" and record["seed"] == 0
+    assert record["settings"]["algo"] == PEERS[peer]["algo"]
+    assert record["settings"]["action_noise_std"] == PEERS[peer]["action_noise_std"]
     assert set(record["solved"]) == {"threshold", "wall_s", "updates", "env_steps", "eval_s"}
     assert record["solved"]["threshold"] == threshold
     assert [p["env_steps"] for p in record["curve"]] == [20 * (i + 1) for i in range(len(record["curve"]))]
@@ -58,10 +67,11 @@ def check_record(record: dict, threshold: float) -> None:
     json.dumps(record)
 
 
-def test_a_solved_peer_run_stops_at_the_evaluation_that_solved_it():
+@pytest.mark.parametrize("peer", TINY_PEERS)
+def test_a_solved_peer_run_stops_at_the_evaluation_that_solved_it(peer):
     # Threshold 0: the first evaluation (at 20 env steps) solves it, whatever the policy does.
-    record = tiny_peer_run(0.0)
-    check_record(record, 0.0)
+    record = tiny_peer_run(peer, 0.0)
+    check_record(record, peer, 0.0)
     first = record["curve"][0]
     assert len(record["curve"]) == 1 and record["env_steps"] == first["env_steps"] == 20
     solved = record["solved"]
@@ -70,10 +80,11 @@ def test_a_solved_peer_run_stops_at_the_evaluation_that_solved_it():
     assert solved["wall_s"] == first["wall_s"] > 0 and solved["eval_s"] == first["eval_s"] > 0
 
 
-def test_an_unsolved_peer_run_uses_its_whole_budget():
+@pytest.mark.parametrize("peer", TINY_PEERS)
+def test_an_unsolved_peer_run_uses_its_whole_budget(peer):
     # Test success cannot reach 1.01: every evaluation of the budget runs, and none solves.
-    record = tiny_peer_run(1.01)
-    check_record(record, 1.01)
+    record = tiny_peer_run(peer, 1.01)
+    check_record(record, peer, 1.01)
     assert [p["env_steps"] for p in record["curve"]] == [20, 40, 60]
     assert record["env_steps"] == 60 and record["curve"][-1]["updates"] == 60 - 20 - 1
     assert record["updates"] == 60 - 20  # the last step trains after its evaluation
@@ -104,7 +115,9 @@ def test_summary_counts_unsolved_runs_as_slowest():
     assert quantile([], 0.5) is None
     s = summarize([])
     assert s["solved"] == 0 and s["wall_s"]["median"] is None
-    assert "-" in table({"t": {"peer": s, "ours": summarize(runs((5.0, 50, 500)))}})
+    text = table({"t": {"ours": summarize(runs((5.0, 50, 500))), "td3": s, "tqc_push": s}})
+    assert text.splitlines()[0].split() == ["task", "metric", "ours", "td3", "tqc_push"]
+    assert "5.0 [5.0, 5.0]" in text and "- [-, -]" in text
 
 
 def test_read_result_with_a_solved_epoch():
@@ -137,56 +150,84 @@ def test_ours_overrides_keep_the_users_keys():
     assert "evaluate=false" not in ours_overrides("wall_near", 0, 0.9, 30, ["agent=her_sac", "evaluate=true"])
 
 
+def test_the_peers_are_rl_zoos_goal_env_settings():
+    td3, reach, push = PEERS["td3"], PEERS["tqc_reach"], PEERS["tqc_push"]
+    assert td3["algo"] == "td3" and td3["action_noise_std"] == 0.2
+    assert td3["hyperparams"]["policy_kwargs"] == {"net_arch": [256, 256, 256]}
+    assert reach["algo"] == push["algo"] == "tqc" and reach["action_noise_std"] is push["action_noise_std"] is None
+    assert reach["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64], "n_critics": 1}
+    assert (push["hyperparams"]["batch_size"], push["hyperparams"]["learning_starts"]) == (2048, 100)
+    # --smoke's values replace a peer's own, and PEERS stays as it is
+    small = peers_as_run({"tqc_push": {"batch_size": 8}})
+    assert small["tqc_push"]["hyperparams"]["batch_size"] == 8 and push["hyperparams"]["batch_size"] == 2048
+    assert small["td3"] == td3
+
+
 def test_finished_runs_are_read_back_and_runs_of_other_settings_refused(tmp_path):
     log = tmp_path / "peer.runs.jsonl"
-    settings = {"threshold": 0.9, "peer": {"budget": 100}, "ours": {"epochs": 2, "overrides": ["agent=her_fast"]}}
+    settings = {
+        "threshold": 0.9,
+        "peer_budget": {"budget": 100},
+        "peers": peers_as_run({}),
+        "ours": {"epochs": 2, "overrides": ["agent=her_fast"]},
+    }
     assert load_finished(log, settings) == []
-    done = {"side": "peer", "task": "wall_near", "seed": 0, "solved": {"wall_s": 1.0}}
+    done = [{"side": side, "task": "wall_near", "seed": 0, "solved": {"wall_s": 1.0}} for side in ("td3", "tqc_push")]
     failed = {"side": "ours", "task": "wall_near", "seed": 0, "error": "the app failed (1)"}
-    append_finished(log, settings, done)
-    append_finished(log, settings, failed)
+    for record in (done[0], failed, done[1]):
+        append_finished(log, settings, record)
     with log.open("a") as f:
         f.write('{"side": "ours", "ta')  # a kill in the middle of a line
-    assert load_finished(log, settings) == [done]  # the failed run is run again
+    assert load_finished(log, settings) == done  # the failed run is run again
     with pytest.raises(SystemExit, match="other settings"):
         load_finished(log, {**settings, "threshold": 0.8})
+    # a peer's own values are settings too, chosen or not
+    with pytest.raises(SystemExit, match="other settings"):
+        load_finished(log, {**settings, "peers": peers_as_run({"tqc_reach": {"batch_size": 128}})})
 
 
-def test_page_sets_both_sides_and_their_ratio_side_by_side():
+def test_page_sets_every_peer_beside_ours_and_the_best_peers_ratio():
     solved = {"threshold": 0.9, "epoch": 1, "wall_s": 10.0, "updates": 100, "env_steps": 1000}
+    unsolved = dict.fromkeys(solved, None) | {"threshold": 0.9}
     records = [
         {"side": "ours", "task": "wall_near", "seed": 0, "solved": solved},
-        {"side": "peer", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 30.0}},
+        {"side": "td3", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 30.0}},
+        {"side": "tqc_reach", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 20.0, "updates": 7}},
+        {"side": "tqc_push", "task": "wall_near", "seed": 0, "solved": unsolved}
+        | {"env_steps": 30000, "wall_s": 900.0, "final_test_success": 0.2},
     ]
+    sides = ("ours", "td3", "tqc_reach", "tqc_push")
     report = {
         "threshold": 0.9,
         "seeds": [0],
-        "sb3_version": "2",
-        "peer": {
-            "learning_starts": 1000,
-            "batch_size": 256,
-            "policy_kwargs": {"net_arch": [256, 256]},
-            "replay_buffer_kwargs": {"n_sampled_goal": 4},
-            "eval_every": 1000,
-            "eval_episodes": 10,
-            "budget": 30000,
-        },
+        "peers": {name: {**peer, "library": "sb3 2"} for name, peer in peers_as_run({}).items()},
+        "peer_budget": {"budget": 30000, "eval_every": 1000, "eval_episodes": 10},
         "ours": {"epochs": 75, "overrides": ["agent=her_fast"]},
         "parallel": 1,
-        "ran_now": 2,
+        "ran_now": 4,
         "cpu_count": 2,
         "platform": "Linux",
         "load_average_before": [1.0],
         "load_average_after": [1.0],
-        "summary": {
-            "wall_near": {side: summarize([r for r in records if r["side"] == side]) for side in ("peer", "ours")}
-        },
+        "summary": {"wall_near": {side: summarize([r for r in records if r["side"] == side]) for side in sides}},
         "runs": records,
     }
-    text = page(report, "python -m benchmarks.peer --tasks wall_near")
-    row = next(line for line in text.splitlines() if line.startswith("| wall_near"))
-    assert row.split(" | ")[1:6] == ["1 / 1", "1 / 1", "30.0 [30.0, 30.0]", "10.0 [10.0, 10.0]", "3.0x"]
-    assert "`python -m benchmarks.peer --tasks wall_near`" in text
+    lines = page(report, "python -m benchmarks.peer --tasks wall_near").splitlines()
+    header = next(line for line in lines if line.startswith("| task"))
+    columns = [f"{c}, {side}" for side in sides for c in ("solved", "wall s", "updates", "env steps")]
+    assert header.strip("| ").split(" | ") == ["task", *columns, "ratio"]
+    row = next(line for line in lines if line.startswith("| wall_near")).strip("| ").split(" | ")
+    assert len(row) == len(header.strip("| ").split(" | "))
+    cells = dict(zip(["task", *columns, "ratio"], row, strict=True))
+    assert cells["wall s, td3"] == "30.0 [30.0, 30.0]" and cells["updates, tqc_reach"] == "7.0 [7.0, 7.0]"
+    assert cells["solved, tqc_push"] == "0 / 1" and cells["wall s, tqc_push"] == "- [-, -]"
+    assert cells["ratio"] == "2.0x (tqc_reach)"  # the fastest peer's 20 s over our 10 s
+    settings = {name: next(line for line in lines if line.startswith(f"- Peer `{name}`")) for name in sides[1:]}
+    assert "`TD3`" in settings["td3"] and "256 x 256 x 256" in settings["td3"] and "noise std 0.2" in settings["td3"]
+    assert "FetchReach-v1" in settings["tqc_reach"] and "n_critics 1" in settings["tqc_reach"]
+    assert "batch 2048" in settings["tqc_push"] and "after 100 steps" in settings["tqc_push"]
+    assert all("no action noise" in settings[name] and "ent_coef auto" in settings[name] for name in sides[2:])
+    assert "`python -m benchmarks.peer --tasks wall_near`" in lines[4]
 
 
 def test_the_peer_runs_where_the_observation_is_empty():
@@ -195,7 +236,20 @@ def test_the_peer_runs_where_the_observation_is_empty():
     obs, _ = env.reset(seed=0)
     assert obs["observation"].tolist() == [0.0] and env.observation_space["observation"].shape == (1,)
     record = peer_run(
-        "wall_blind", seed=0, budget=260, eval_every=130, eval_episodes=1, learning_starts=210, **TINY_PEER
+        "td3", "wall_blind", seed=0, budget=260, eval_every=130, eval_episodes=1, learning_starts=210, **TINY_PEER
     )
     assert [p["env_steps"] for p in record["curve"]] == [130, 260]
     assert record["curve"][-1]["updates"] == 260 - 210 - 1  # it trained
+
+
+def test_a_tqc_peer_waits_for_the_first_episode_to_end():
+    # tqc_push's learning_starts (TQC's 100) is below WallNear's 200 steps, where HerReplayBuffer
+    # has no ended episode to sample from yet: the first update comes after step 200.
+    before = copy.deepcopy(PEERS)
+    # its own networks (policy_kwargs), which SB3 would write use_sde into, at a tiny batch
+    record = peer_run(
+        "tqc_push", "wall_near", seed=0, budget=260, eval_every=130, eval_episodes=1, batch_size=16, buffer_size=1000
+    )
+    assert record["settings"]["learning_starts"] == 200 and record["settings"]["tau"] == 0.05
+    assert [p["updates"] for p in record["curve"]] == [0, 260 - 200 - 1]
+    assert PEERS == before  # SB3 writes into the policy_kwargs it is given, not into PEERS

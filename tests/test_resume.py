@@ -69,6 +69,8 @@ def signal_after_rollouts(monkeypatch: pytest.MonkeyPatch, n: int, signum: int =
         ("her_ddpg", 5, (1, 2)),  # inside the second epoch, replay and normaliser filled
         ("her_td3", 5, (1, 2)),
         ("her_sac", 5, (1, 2)),
+        ("her_tqc", 5, (1, 2)),
+        ("her_crossq", 5, (1, 2)),
     ],
 )
 def test_a_run_stopped_by_a_signal_resumes_as_if_never_stopped(

@@ -92,6 +92,32 @@ def test_a_bad_pruner_step_unit_is_one_line():
         build_pruner({"name": "median", "step_unit": "cpu_s", "step_size": 0})
 
 
+def test_a_floor_cuts_a_trial_that_shows_nothing_by_its_step_where_hyperband_promotes_ties():
+    import optuna
+
+    from octosweep.jobs import build_pruner
+
+    spec = {"name": "hyperband", "min_resource": 1, "max_resource": 9, "reduction_factor": 3}
+    for floor in (None, 0.0):
+        pruner = build_pruner({**spec, "floor": floor, "floor_step": 3})
+        study = optuna.create_study(direction="maximize", pruner=pruner)
+        cut = []
+        for curve in ([0.0] * 9, [0.0] * 9, [0.0, 0.0, 0.1, 0.5, 0.9, 0.9, 0.9, 0.9, 0.9]):
+            trial = study.ask()
+            for step, value in enumerate(curve, start=1):
+                trial.report(value, step)
+                if trial.should_prune():
+                    cut.append(step)
+                    study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+                    break
+            else:
+                cut.append(None)
+                study.tell(trial, curve[-1])
+        # Hyperband alone never cuts all-zero curves (each ties the best at every rung); the
+        # floor cuts them at its step, and spares the curve that rose by then.
+        assert cut == ([None, None, None] if floor is None else [3, 3, None]), (floor, cut)
+
+
 @pytest.mark.parametrize(
     ("overrides", "success", "reason"),
     [

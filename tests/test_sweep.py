@@ -92,13 +92,18 @@ def test_every_preset_runs_its_jobs_through_the_local_launcher(preset):
     import yaml
 
     preset_yaml = yaml.safe_load((CONF / f"{preset}.yaml").read_text())
-    assert {"override /hydra/launcher": "local"} in preset_yaml["defaults"]
-    # max_parallel and ranks are conf/hydra/launcher/local.yaml's, written there once.
-    assert "launcher" not in preset_yaml.get("hydra", {})
     group, name = preset.split("/")
     cfg = compose_with_hydra(f"+{group}={name}")
     assert cfg.hydra.runtime.choices["hydra/launcher"] == "local"
-    assert (cfg.hydra.launcher.max_parallel, cfg.hydra.launcher.ranks) == (2, 1)
+    # ranks and max_parallel are conf/hydra/launcher/local.yaml's, written there once, except
+    # that a search whose trials run several members runs them all at once (the pruner
+    # judges them together), in this preset or in the one it extends.
+    launcher = preset_yaml.get("hydra", {}).get("launcher", {})
+    assert set(launcher) <= {"max_parallel"}
+    sweeper = cfg.hydra.sweeper
+    members = sweeper.get("seeds_per_trial", 1) * max(1, len(sweeper.get("variants") or []))
+    expected = members if members > 1 and sweeper.get("pruner", {}).get("name") == "hyperband" else 2
+    assert (cfg.hydra.launcher.max_parallel, cfg.hydra.launcher.ranks) == (expected, 1)
 
 
 def test_local_is_the_mpi_launcher_with_this_machines_defaults_and_mpi_still_works():

@@ -112,7 +112,7 @@ def test_sigkill_then_resume_from_last_epoch(tmp_path, capsys):
     assert json.loads((run / "result.json").read_text())["status"] == "complete"
 
 
-@pytest.mark.parametrize("agent", ["her_td3", "her_sac"])
+@pytest.mark.parametrize("agent", ["her_td3", "her_sac", "her_tqc", "her_crossq"])
 def test_other_agents_train(tmp_path, tiny, agent):
     run = tmp_path / agent
     run_app(*tiny, f"agent={agent}", "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
@@ -127,6 +127,8 @@ def test_other_agents_train(tmp_path, tiny, agent):
         ("agent.actor_lr=-1", "agent.actor_lr must be > 0"),
         ("epochs=0", "epochs must be >= 1"),
         ("agent.polyak=1.5", "agent.polyak must be in [0, 1)"),
+        # RandomDirection's episodes are 2 steps: 2 rollouts a cycle need more than 4 rows.
+        ("agent.buffer_size=4", "agent.buffer_size must exceed protocol.rollouts_per_cycle (2) x 2 training steps"),
     ],
 )
 def test_bad_values_get_one_line_errors(tmp_path, capsys, override, message):

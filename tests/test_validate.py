@@ -101,6 +101,21 @@ def test_the_incumbent_runs_on_the_test_seeds_beside_the_baseline_and_a_second_c
         assert (Path(run_dir) / "progress.csv").read_text() == progress
     assert table_rows((tmp_path / "page" / "README.md").read_text(), "## Time to solve and final success") == results
 
+    # The tuner comparison's page (python -m benchmarks.tuners) reads validated searches: this
+    # one counts as two tuners' repeats here.
+    from analysis.tuners import Search, write_page
+
+    searches = [Search("random", 0, sweep), Search("tpe", 0, sweep), Search("tpe", 1, sweep)]
+    comparison = write_page(searches, tmp_path / "tuners", "a title", ["a command"], ["a setting"]).read_text()
+    per_tuner = {row[0]: row[1:] for row in table_rows(comparison, "## Per tuner")}
+    incumbent = runs[runs.configuration == "incumbent"]
+    assert per_tuner["random's incumbents (1 searches pooled)"][0] == f"{int(incumbent.solved.sum())}/2"
+    assert per_tuner["tpe's incumbents (2 searches pooled)"][0] == f"{2 * int(incumbent.solved.sum())}/4"
+    assert per_tuner["her_ddpg"][0] == f"{int(runs[runs.configuration == 'her_ddpg'].solved.sum())}/2"
+    per_search = table_rows(comparison, "## Per search")
+    assert [row[:2] for row in per_search] == [["random", "0"], ["tpe", "0"], ["tpe", "1"]]
+    assert all(row[2] == "2 / 0 / 0" and row[3] == f"{cost:,.0f}" for row in per_search)
+
 
 def test_test_seeds_that_share_a_tuning_seed_stop_the_search_and_the_command_in_one_line(tmp_path, capsys):
     from conftest import run_command

@@ -4,7 +4,8 @@ The study lives in storage (SQLite in the sweep dir by default, a database serve
 journal file on a shared file system: octosweep.storage), so the same command run again
 resumes it and several sweeper processes can share it: ``python -m octosweep.worker`` is such
 a process, one trial at a time (octosweep/worker.py). Budget
-rule: a trial runs only if fewer than ``n_trials`` counted trials have a lower number.
+rule: a trial runs only if fewer than ``n_trials`` counted trials have a lower number and,
+with ``max_cpu_s``, while the counted trials' runs have spent less CPU than that.
 Trial numbers are dense and unique per study (Optuna locks the study row to assign them),
 so processes racing for the last slot cannot overshoot. Not counted: trials failed for a
 lost heartbeat that were re-queued (their retry counts instead) and trials skipped as
@@ -47,6 +48,7 @@ from octosweep.jobs import (
 )
 from octosweep.member_aggregate import AGGREGATES, aggregate
 from octosweep.storage import describe, normalized, open_storage
+from octosweep.trial import member_costs, trial_cpu_s
 
 from ._outputs import write_outputs
 from ._sampler import build_sampler
@@ -57,6 +59,8 @@ log = logging.getLogger(__name__)
 
 # User attribute of a trial that was asked but not run because the budget was spent.
 SKIPPED_ATTR = "octosweep.skipped"
+# User attribute of a finished trial: the CPU seconds its members' runs spent.
+CPU_ATTR = "cpu_s"
 
 
 @contextmanager
@@ -106,6 +110,17 @@ def counted(trials: Sequence[FrozenTrial]) -> List[FrozenTrial]:
     """The trials that use up the n_trials budget."""
     retried = {t.system_attrs["failed_trial"] for t in trials if "failed_trial" in t.system_attrs}
     return [t for t in trials if t.number not in retried and SKIPPED_ATTR not in t.user_attrs]
+
+
+def spent_cpu_s(trials: Iterable[FrozenTrial]) -> float:
+    """CPU seconds the study's runs have spent so far: each run once, at the most any trial
+    published for it (a re-queued trial resumes its failed one's runs, and params asked twice
+    find their runs done)."""
+    spent: dict[str, float] = {}
+    for trial in trials:
+        for run, cpu_s in member_costs(trial.system_attrs, trial.number).items():
+            spent[run] = max(cpu_s, spent.get(run, 0.0))
+    return sum(spent.values())
 
 
 def count_trials(trials: Iterable[FrozenTrial]) -> TrialCounts:
@@ -202,6 +217,7 @@ class OptunaSweeperImpl(Sweeper):
         storage: Optional[str],
         direction: str,
         n_trials: int,
+        max_cpu_s: Optional[float],
         n_jobs: int,
         seeds_per_trial: int,
         seed_base: int,
@@ -225,7 +241,10 @@ class OptunaSweeperImpl(Sweeper):
             raise ValueError(f"hydra.sweeper.seeds_per_trial must be >= 1, got {seeds_per_trial}")
         if aggregate not in AGGREGATES:
             raise ValueError(f"hydra.sweeper.aggregate must be one of {tuple(AGGREGATES)}, got {aggregate!r}")
+        if max_cpu_s is not None and not max_cpu_s > 0:
+            raise ValueError(f"hydra.sweeper.max_cpu_s must be > 0 or null, got {max_cpu_s}")
         self.n_trials, self.n_jobs, self.max_failure_rate = n_trials, n_jobs, max_failure_rate
+        self.max_cpu_s = max_cpu_s
         self.seeds = [seed_base + k for k in range(seeds_per_trial)]
         self.members = trial_members(list(variants or []), self.seeds)
         self.aggregate = aggregate
@@ -279,7 +298,9 @@ class OptunaSweeperImpl(Sweeper):
         study.set_user_attr(PRUNER_ATTR, self.pruner_spec)
         study.set_user_attr(MEMBERS_ATTR, {"members": [" ".join(m) for m in self.members], "aggregate": self.aggregate})
         log.info(
-            f"Optuna sweeper: study {self.study_name!r} in {describe(url)}, {self.n_trials} trials of "
+            f"Optuna sweeper: study {self.study_name!r} in {describe(url)}, {self.n_trials} trials"
+            + (f" or {self.max_cpu_s:g} CPU s" if self.max_cpu_s else "")
+            + " of "
             f"{len(self.members)} member(s) ({self.aggregate} of {', '.join(map(' '.join, self.members))}), "
             f"{len(space.distributions)} params: {', '.join(space.distributions) or '(none)'}"
         )
@@ -364,7 +385,8 @@ class OptunaSweeperImpl(Sweeper):
         while True:
             with _heartbeat_warnings_off():
                 fail_stale_trials(study)
-            counts = count_trials(counted(study.get_trials(deepcopy=False)))
+            every = study.get_trials(deepcopy=False)
+            counts = count_trials(counted(every))
             if counts.failed > self.max_failure_rate * self.n_trials:
                 raise SweepFailedError(
                     f"Optuna sweeper: {counts.failed} trials failed, more than max_failure_rate "
@@ -372,6 +394,12 @@ class OptunaSweeperImpl(Sweeper):
                     f"see the job logs under {self.config.hydra.sweep.dir}"
                 )
             slots = min(self.n_jobs, self.n_trials - counts.finished - counts.running)
+            if self.max_cpu_s is not None and spent_cpu_s(every) >= self.max_cpu_s:
+                slots = 0
+                if counts.running == 0:
+                    log.info(
+                        f"Optuna sweeper: the study's {self.max_cpu_s:g} CPU s (hydra.sweeper.max_cpu_s) are spent"
+                    )
             if slots > 0:
                 break
             if counts.running == 0:
@@ -422,6 +450,8 @@ class OptunaSweeperImpl(Sweeper):
                 for label, (_, member_value, _) in zip(labels, outcomes, strict=True):
                     if member_value is not None:
                         trial.set_user_attr(label, member_value)
+                spent = trial_cpu_s(study._storage.get_trial_system_attrs(trial._trial_id))
+                trial.set_user_attr(CPU_ATTR, round(spent, 3))
                 study.tell(trial, value, state=state)
             except (optuna.exceptions.UpdateFinishedTrialError, ValueError):
                 if not study._storage.get_trial(trial._trial_id).state.is_finished():

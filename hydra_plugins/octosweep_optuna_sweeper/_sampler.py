@@ -38,11 +38,31 @@ class TrialSeededRandomSampler(optuna.samplers.BaseSampler):
         return optuna.samplers.RandomSampler(seed=seed).sample_independent(study, trial, param_name, param_distribution)
 
 
+class TrialSeededTPESampler(optuna.samplers.TPESampler):
+    """TPE whose random draws depend only on (seed, trial number, parameter name), as
+    :class:`TrialSeededRandomSampler`'s do: a TPESampler seeded once per process starts its
+    random start-up trials over in every process, so that a resumed study (or a second
+    sweeper) asks again for params it has run, and finds their runs done."""
+
+    def __init__(self, seed: int, **settings: Any) -> None:
+        super().__init__(seed=seed, **settings)
+        self._seed = seed
+        self._random_sampler = TrialSeededRandomSampler(seed)  # type: ignore[assignment]
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        # The model's own draws (candidates from the Parzen estimators) too.
+        self._rng.rng.seed(int(np.random.SeedSequence([self._seed, trial.number]).generate_state(1)[0]))
+        super().before_trial(study, trial)
+
+
 def build_sampler(conf: SamplerConf) -> optuna.samplers.BaseSampler:
     """The sampler ``hydra.sweeper.sampler`` names."""
     if conf.name == "random":
         return optuna.samplers.RandomSampler() if conf.seed is None else TrialSeededRandomSampler(conf.seed)
     if conf.name == "tpe":
         # constant_liar keeps parallel trials of a batch (or of other sweepers) apart.
-        return optuna.samplers.TPESampler(seed=conf.seed, n_startup_trials=conf.n_startup_trials, constant_liar=True)
+        settings = {"n_startup_trials": conf.n_startup_trials, "constant_liar": True}
+        if conf.seed is None:
+            return optuna.samplers.TPESampler(**settings)
+        return TrialSeededTPESampler(conf.seed, **settings)
     raise ValueError(f"unknown sampler {conf.name!r}: choose random or tpe")

@@ -34,6 +34,10 @@ class PrunerConf:
     # last epoch that ended within k x step_size (0 before its first).
     step_unit: str = "epoch"
     step_size: float = 1.0
+    # Also cut a trial whose value at a step from floor_step on is at or below floor (null:
+    # no floor): success is sparse, every early value is 0, and the pruners above promote ties.
+    floor: Optional[float] = None
+    floor_step: int = 1
 
 
 @dataclass
@@ -71,6 +75,10 @@ class OptunaSweeperConf:
     direction: str = "maximize"
     # Trials of the whole study (all sweeper processes together, resumed runs included).
     n_trials: int = 20
+    # The study's budget in CPU seconds of its runs (what their members have published, all
+    # sweepers together): no trial starts once it is spent, so that searches compare at one
+    # cost, however many trials each affords (n_trials still bounds the count). null: none.
+    max_cpu_s: Optional[float] = None
     # Trials launched together in one batch through the configured launcher (a worker,
     # python -m octosweep.worker, takes 1: several workers run trials without batches).
     n_jobs: int = 1

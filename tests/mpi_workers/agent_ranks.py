@@ -29,19 +29,26 @@ CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 class RecordingComm:
-    """A Comm that keeps a copy of every gradient vector it has combined."""
+    """A Comm that keeps a copy of every gradient vector it has combined, as this rank
+    computed it (``local``) and as combined (``recorded``)."""
 
     def __init__(self, inner: Comm) -> None:
         self.inner = inner
+        self.local: list[np.ndarray] = []
         self.recorded: list[np.ndarray] = []
 
     def __getattr__(self, name: str):
         return getattr(self.inner, name)
 
     def allreduce_grads(self, params) -> None:
-        params = list(params)
+        params = [p for p in params if p.requires_grad]  # what MpiComm combines
+
+        def grads() -> np.ndarray:
+            return th.cat([(th.zeros_like(p) if p.grad is None else p.grad).reshape(-1) for p in params]).numpy().copy()
+
+        self.local.append(grads())
         self.inner.allreduce_grads(params)
-        self.recorded.append(th.cat([p.grad.reshape(-1) for p in params]).numpy().copy())
+        self.recorded.append(grads())
 
 
 def synthetic_batch(agent, size: int, seed: int) -> DictReplayBufferSamples:
@@ -77,6 +84,12 @@ def flat(agent) -> np.ndarray:
     )
 
 
+def buffers(agent) -> np.ndarray:
+    """The networks' buffers (CrossQ's batch renormalisation statistics; none for the others)."""
+    found = [b.detach().double().reshape(-1).numpy() for net in agent.networks.values() for b in net.buffers()]
+    return np.concatenate(found) if found else np.empty(0)
+
+
 def main(out: Path, mode: str, epochs: int, overrides: list[str]) -> None:
     th.set_num_threads(1)
     register_schema()
@@ -92,7 +105,7 @@ def main(out: Path, mode: str, epochs: int, overrides: list[str]) -> None:
     batches = [synthetic_batch(agent, 16, seed) for seed in (0, 1)]
     agent.gradient_step(batches[comm.rank])
     stepped = flat(agent)
-    distributed_grads = list(comm.recorded)
+    distributed_grads, local_grads = list(comm.recorded), list(comm.local)
 
     reference_comm = RecordingComm(LocalComm())
     reference = Trainer(cfg, reference_comm, cfg.seed).agent
@@ -107,6 +120,7 @@ def main(out: Path, mode: str, epochs: int, overrides: list[str]) -> None:
         out / f"rank{comm.rank}.npz",
         initial=np.concatenate([th.cat([t.reshape(-1) for t in w.values()]).numpy() for w in weights.values()]),
         distributed_grads=np.concatenate(distributed_grads),
+        local_grads=np.concatenate(local_grads),
         reference_grads=np.concatenate(reference_comm.recorded),
         n_grads=len(distributed_grads),
         critic_grad=distributed_grads[0],
@@ -114,6 +128,7 @@ def main(out: Path, mode: str, epochs: int, overrides: list[str]) -> None:
         stepped=stepped,
         reference_stepped=flat(reference),
         trained=flat(agent),
+        trained_buffers=buffers(agent),
         first_goals=buffer.observations["desired_goal"][:4].copy(),
         test_success=trainer.records[-1].test_success if trainer.records else np.nan,
     )

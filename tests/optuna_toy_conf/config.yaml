@@ -5,6 +5,7 @@ layers: 1
 seed: 0
 epochs: 3
 epoch_s: 0.0
+epoch_cpu_s: 1.0
 fail_above: null
 return_none: false
 record_dir: null

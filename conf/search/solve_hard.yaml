@@ -1,0 +1,65 @@
+# @package _global_
+# The main search: what solves WallFar and Office fastest in CPU seconds, from her_ddpg's
+# values (search/space/around_her_ddpg.yaml), nothing queued. A trial runs its params on both
+# tasks x tuning seeds 1000-1002 at once (6 runs, so that the pruner sees them together); its
+# value is the mean of their projected time to solve (octosweep/objective.py). Hyperband
+# prunes on CPU seconds, a floor cuts what shows no success by 120 of them, and the study
+# ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
+# then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
+#   python -m octosweep -m +search=solve_hard
+#   python -m benchmarks.tuners --search solve_hard --tuners tpe_hyperband --root multirun/solve_hard --page docs/results/solve_hard
+defaults:
+  - space/around_her_ddpg
+  - override /task: wall_far
+  - override /hydra/sweeper: optuna
+  - override /hydra/launcher: local
+
+name: solve_hard
+goal_frame: absolute
+epochs: 1000      # the CPU budget ends a run first
+protocol:
+  n_cycles: 10
+stop:
+  threshold: 0.9
+  patience: 2     # WallFar's test success flips 0 / 1 before it settles
+  max_cost: 300   # CPU seconds a run: her_ddpg solves Office in about 330, her_fast in 120-180
+  beat_best: 1.5
+objective:
+  name: projected_time_to_solve
+  unit: cpu_s
+
+hydra:
+  launcher:
+    max_parallel: 6   # a trial's runs together, on 2 cores
+  sweeper:
+    study_name: ${name}
+    n_trials: 500     # max_cpu_s ends the study first
+    max_cpu_s: 14400
+    n_jobs: 1
+    seeds_per_trial: 3
+    variants: [task=wall_far, task=office]
+    aggregate: mean   # an unsolved run weighs on its trial: the target is every seed solved
+    direction: maximize
+    sampler:
+      name: tpe
+      seed: 0
+      n_startup_trials: 10
+    pruner:
+      name: hyperband
+      step_unit: cpu_s
+      step_size: 10
+      min_resource: 3     # 30 CPU seconds a run, then 90, then 270
+      max_resource: 30
+      reduction_factor: 3
+      # No test success at all by 120 CPU seconds a run: cut (her_fast solves WallFar by then).
+      floor: 0.0
+      floor_step: 12
+    validation:
+      test_seeds: [2000, 2001, 2002, 2003, 2004, 2005, 2006, 2007, 2008, 2009]
+      baselines:
+        her_ddpg: [agent=her_ddpg]
+        her_fast: [agent=her_fast]
+      # Room for her_ddpg to solve, and no cut relative to the search's best.
+      overrides: [stop.max_cost=3000, stop.beat_best=null]
+      baselines_dir: multirun/solve_hard_baselines
+      max_parallel: 2
