@@ -1,12 +1,14 @@
 # @package _global_
 # solve_hard's search on a cheap pair, WallNear and EmptyRandomized (her_ddpg solves them in
-# about 100 and 25 CPU seconds), over the agents as well, sized for `make tune` (20 minutes on
-# 2 cores): tuning seeds 1000-1001, 100 CPU seconds a run, 1,200 for the study; then the
-# incumbent on test seeds 2000-2002 beside her_ddpg and her_fast (too few seeds for a claim:
+# about 100 and 25 CPU seconds), sized for `make tune` (20 minutes on 2 cores): the agent and
+# the four knobs that moved time to solve most by hand (search/space/few_knobs.yaml), tuning
+# seeds 1000-1001, 100 CPU seconds a run, 800 for the study; then the incumbent on test seeds
+# 2000-2002 beside her_ddpg and her_fast, 400 CPU seconds a run (too few seeds for a claim:
 # give hydra.sweeper.validation.test_seeds=[2000,...,2009] for one).
 #   make tune          # python -m octosweep -m +search=solve_cheap, then python -m octosweep.validate
 defaults:
   - solve_hard
+  - override space: few_knobs
   - override /task: wall_near
 
 name: solve_cheap
@@ -17,7 +19,7 @@ hydra:
   launcher:
     max_parallel: 4
   sweeper:
-    max_cpu_s: 1200
+    max_cpu_s: 800
     seeds_per_trial: 2
     variants: [task=wall_near, task=empty_randomized]
     sampler:
@@ -31,5 +33,5 @@ hydra:
       floor_step: 6     # no success by 30 CPU seconds (her_ddpg solves EmptyRandomized in 25)
     validation:
       test_seeds: [2000, 2001, 2002]
-      overrides: [stop.max_cost=1000, stop.beat_best=null]
+      overrides: [stop.max_cost=400, stop.beat_best=null]
       baselines_dir: multirun/solve_cheap_baselines

@@ -9,7 +9,7 @@
 #   python -m octosweep -m +search=solve_hard
 #   python -m benchmarks.tuners --search solve_hard --tuners tpe_hyperband --root multirun/solve_hard --page docs/results/solve_hard
 defaults:
-  - space/around_her_ddpg
+  - space: around_her_ddpg
   - override /task: wall_far
   - override /hydra/sweeper: optuna
   - override /hydra/launcher: local
