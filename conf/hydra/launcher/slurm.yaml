@@ -1,8 +1,6 @@
 # hydra/launcher=slurm: each job of a multirun is a task of a SLURM job array, submitted by
-# submitit (hydra-submitit-launcher's SlurmQueueConf: every key of it can be set here or as
-# hydra.launcher.KEY=VALUE). A job with mpi.ranks=N gets N tasks of cpus_per_task CPUs on one
-# node, and its ranks start there (docs/cluster.md). Run directories are the same as with
-# every other launcher, so finished runs are skipped and killed ones resume.
+# submitit (every key of hydra-submitit-launcher's SlurmQueueConf can be set here); a job with
+# mpi.ranks=N gets N tasks on one node (docs/cluster.md).
 defaults:
   - submitit_slurm
 
@@ -15,10 +13,8 @@ timeout_min: 240
 cpus_per_task: 1
 # Memory of each job, in GB; null: the cluster's default (often a share per CPU).
 mem_gb: null
-# SLURM jobs running at once (the array's %N).
-array_parallelism: 64
-# Charged account and quality of service; null: the user's defaults.
-account: null
+array_parallelism: 64  # jobs at once (the array's %N)
+account: null  # account and QoS; null: the user's defaults
 qos: null
 # Any other sbatch option, e.g. {"mail-type": "END", "exclusive": true}.
 additional_parameters: {}
