@@ -13,11 +13,13 @@ import numpy as np
 import octomap
 
 from envs.maps import MapSpec, resolve_map
-from envs.options import GoalFrame, ObservationType, RewardType, choice, names
+from envs.options import CollisionMode, GoalFrame, ObservationType, RewardType, choice, names
 from envs.query import CompiledBackend
 from envs.sampling import FreeSpaceSampler, RangeSampler
 from envs.step import (
     POS,
+    STAY,
+    blocked_moves,
     clip_targets,
     compiled_observe,
     compiled_step,
@@ -49,6 +51,7 @@ class NavigationTask:
         backend: str = "compiled",
         min_distance: float = 0.0,
         terminate_on_success: bool = True,
+        collision: str = "stay",
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -57,6 +60,8 @@ class NavigationTask:
             raise ValueError(f"distance_threshold must be a number >= 0, got {distance_threshold!r}")
         self.distance_threshold = float(distance_threshold)
         self.end_on_collision = bool(end_on_collision)
+        self.collision = choice(collision, "collision", CollisionMode)
+        self._collision_code = names(CollisionMode).index(self.collision)
         # False: success no longer ends an episode, only the time limit does (baselines' fixed
         # horizon, docs/environments.md, Success and episode end). A bool, not anything truthy:
         # a YAML "false" that arrived as a string would otherwise mean True.
@@ -110,7 +115,9 @@ class NavigationTask:
             world.bounds,
         )
         if not self._compiled:
-            self._consts, self._codes = pack_constants(*task, end_on_success=self.terminate_on_success)
+            self._consts, self._codes = pack_constants(
+                *task, end_on_success=self.terminate_on_success, collision=self._collision_code
+            )
             return
         backend = world.backend
         assert isinstance(backend, CompiledBackend)  # self._compiled
@@ -122,6 +129,7 @@ class NavigationTask:
             info.tree_depth - world.depth,
             info.occ_thres_log,
             end_on_success=self.terminate_on_success,
+            collision=self._collision_code,
         )
         self._map_args = (
             self._consts,
@@ -133,7 +141,7 @@ class NavigationTask:
             backend.coarse_brick,
             backend.bricks,
         )
-        self._scratch = np.empty((7, 3))  # the step kernel's work space (it allocates nothing)
+        self._scratch = np.empty((11, 3))  # the step kernel's work space (it allocates nothing)
 
     def new_state(self, n: int) -> np.ndarray:
         """Zeroed state of n agents: (4, n, 3) float64, rows position, goal, frozen goal, last step."""
@@ -212,6 +220,11 @@ class NavigationTask:
         moving = np.flatnonzero(active)
         collided = np.zeros(n, dtype=bool)
         collided[moving] = self.world.collides(state[POS, moving], targets[moving])
+        hit = np.flatnonzero(collided)
+        if self._collision_code != STAY and hit.size:
+            targets[hit], acts[hit] = blocked_moves(
+                state[POS, hit], targets[hit], self._collision_code, self.max_step_size, self.world.collides
+            )
         finish_moves(active, collided, acts, targets, state, self._consts, self._codes, obs[1], obs[2], values, flags)
         self._octomap_observation(state, moving, obs[0])
         return obs

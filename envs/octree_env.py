@@ -39,6 +39,7 @@ class OctreeEnv(gym.Env):
         backend: str = "compiled",
         min_distance: float = 0.0,
         terminate_on_success: bool = True,
+        collision: str = "stay",
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -55,6 +56,7 @@ class OctreeEnv(gym.Env):
             backend,
             min_distance,
             terminate_on_success,
+            collision,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space

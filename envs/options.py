@@ -1,5 +1,5 @@
 """The names of the env's options: what ``reward_type``, ``observation_type``,
-``goal_frame`` and ``backend`` may be (docs/environments.md). Defined once, here; the
+``goal_frame``, ``collision`` and ``backend`` may be (docs/environments.md). Defined once, here; the
 training configs and the analysis import them.
 """
 
@@ -25,6 +25,14 @@ class GoalFrame(str, Enum):
     thesis = "thesis"
     relative = "relative"
     absolute = "absolute"
+
+
+class CollisionMode(str, Enum):
+    """What a blocked move does; in this order: their codes in envs.step (STAY, ADVANCE, SLIDE)."""
+
+    stay = "stay"
+    advance = "advance"
+    slide = "slide"
 
 
 class BackendName(str, Enum):

@@ -21,6 +21,8 @@ either way), so that a single env passes its own (m,) and (3,) arrays.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from envs.query import point_lookup, segment_blocked
@@ -31,6 +33,10 @@ REWARD, DISTANCE = 0, 1
 TERMINATED, SUCCESS, COLLISION = 0, 1, 2
 # Goal frames as kernel codes, in NavigationTask's order.
 THESIS, RELATIVE, ABSOLUTE = 0, 1, 2
+# Collision modes as kernel codes, in envs.options.CollisionMode's order.
+STAY, ADVANCE, SLIDE = 0, 1, 2
+# A blocked move that advances ends within 2**-BISECTIONS of its length before what it hit.
+BISECTIONS = 10
 
 
 @jit_inline
@@ -108,19 +114,22 @@ def _finish_move(
     frame: int,
     end_on_collision: bool,
     end_on_success: bool,
+    stay: bool,
     achieved: np.ndarray,
     desired: np.ndarray,
     values: np.ndarray,
     flags: np.ndarray,
 ) -> None:
-    """Move agent i (or keep it in place), then write its goals, reward, distance and flags."""
+    """Move agent i to ``target`` (or keep it in place after a collision if ``stay``), then
+    write its goals, reward, distance and flags."""
     # The reward is for the goal the agent saw when it acted (its observation's desired goal).
     _write_goals(i, state, frame, step_size, achieved, desired)
     dx, dy, dz = np.float64(desired[i, 0]), np.float64(desired[i, 1]), np.float64(desired[i, 2])
+    kept = collided and stay
     for a in range(3):
-        if not collided:
+        if not kept:
             state[POS, i, a] = target[a]
-        state[STEP, i, a] = 0.0 if collided else act[a]
+        state[STEP, i, a] = 0.0 if kept else act[a]
     _write_goals(i, state, frame, step_size, achieved, desired)
     ex = state[POS, i, 0] - state[GOAL, i, 0]
     ey = state[POS, i, 1] - state[GOAL, i, 1]
@@ -155,6 +164,111 @@ def _inside(point: np.ndarray, bounds: np.ndarray) -> bool:
 
 
 @jit_inline
+def _along(start: np.ndarray, delta: np.ndarray, t: float, out: np.ndarray) -> None:
+    """``out = start + t * delta``, the point a fraction t along a move (``out`` may be ``start``)."""
+    for a in range(3):
+        out[a] = start[a] + t * delta[a]
+
+
+# Not inlined: blocked moves are rare next to steps, and each copy of segment_blocked's walk
+# costs compile time.
+@jit_noalloc
+def _free_fraction(
+    start: np.ndarray,
+    delta: np.ndarray,
+    bounds: np.ndarray,
+    inv_res: float,
+    max_val: int,
+    tshift: int,
+    occ_thres: float,
+    table: np.ndarray,
+    coarse_val: np.ndarray,
+    coarse_brick: np.ndarray,
+    bricks: np.ndarray,
+    dda: np.ndarray,
+    probe: np.ndarray,
+) -> float:
+    """The largest t (1, or else a multiple of 2**-BISECTIONS, 0 if none) for which the move
+    from ``start`` by ``t * delta`` stays free. A free segment's every prefix is free, so
+    bisection finds it."""
+    _along(start, delta, 1.0, probe)
+    if _inside(probe, bounds) and not segment_blocked(
+        start, probe, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
+    ):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        _along(start, delta, mid, probe)
+        if _inside(probe, bounds) and not segment_blocked(
+            start, probe, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
+        ):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@jit_noalloc
+def _blocked_move(
+    i: int,
+    state: np.ndarray,
+    mode: int,
+    step_size: float,
+    bounds: np.ndarray,
+    inv_res: float,
+    max_val: int,
+    tshift: int,
+    occ_thres: float,
+    table: np.ndarray,
+    coarse_val: np.ndarray,
+    coarse_brick: np.ndarray,
+    bricks: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
+    """Where agent i's blocked move to ``scratch[6]`` ends in ``mode`` ADVANCE or SLIDE:
+    rewrites that target and the step ``scratch[5]`` it took (in step-size units).
+
+    ADVANCE goes as far along the move as free space allows. SLIDE then spends what is left
+    of each axis's component on that axis alone, in the order x, y, z: voxels are
+    axis-aligned, so this slides along the face (or edge) it hit.
+    """
+    dda, act, target = scratch[:5], scratch[5], scratch[6]
+    delta, point, probe, axis_delta = scratch[7], scratch[8], scratch[9], scratch[10]
+    start = state[POS, i]
+    for a in range(3):
+        delta[a] = target[a] - start[a]
+    t = _free_fraction(
+        start, delta, bounds, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda, probe
+    )
+    _along(start, delta, t, point)
+    if mode == SLIDE:
+        for axis in range(3):
+            for a in range(3):
+                axis_delta[a] = 0.0
+            axis_delta[axis] = delta[axis] - t * delta[axis]
+            s = _free_fraction(
+                point,
+                axis_delta,
+                bounds,
+                inv_res,
+                max_val,
+                tshift,
+                occ_thres,
+                table,
+                coarse_val,
+                coarse_brick,
+                bricks,
+                dda,
+                probe,
+            )
+            _along(point, axis_delta, s, point)
+    for a in range(3):
+        target[a] = point[a]
+        act[a] = (point[a] - start[a]) / step_size
+
+
+@jit_inline
 def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
     """Results of an agent that does not step (it resets instead): all zero."""
     values[REWARD, i] = values[DISTANCE, i] = 0.0
@@ -164,7 +278,7 @@ def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
 # A task's constants travel as two small arrays: numba's dispatch costs ~50 ns per
 # argument, as much as the whole step of one agent, so a step call takes few of them.
 _STEP_SIZE, _THRESHOLD, _INV_RES, _OCC_THRES, _BOUNDS = 0, 1, 2, 3, 4  # float64 consts[4:10] = bounds
-_DENSE, _FRAME, _END_ON_COLLISION, _DISCRETE, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS = range(7)  # int64 codes
+_DENSE, _FRAME, _END_ON_COLLISION, _DISCRETE, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS, _COLLISION = range(8)  # int64
 
 
 def pack_constants(
@@ -180,18 +294,23 @@ def pack_constants(
     tshift: int = 0,
     occ_thres: float = 0.0,
     end_on_success: bool = True,
+    collision: int = STAY,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(consts, codes) for the kernels below; the map's key constants matter to the compiled backend only.
-    ``end_on_success`` False: success does not terminate the episode (``terminate_on_success``)."""
+    ``end_on_success`` False: success does not terminate the episode (``terminate_on_success``).
+    ``collision``: what a blocked move does (STAY, ADVANCE or SLIDE)."""
     # occ_thres is a float32; as a float64 it compares with float32 log-odds exactly as before.
     consts = np.array([step_size, threshold, inv_res, occ_thres, *np.asarray(bounds, dtype=np.float64).ravel()])
-    codes = np.array([dense, frame, end_on_collision, discrete, max_val, tshift, end_on_success], dtype=np.int64)
+    codes = np.array(
+        [dense, frame, end_on_collision, discrete, max_val, tshift, end_on_success, collision], dtype=np.int64
+    )
     return consts, codes
 
 
 @jit_inline
 def _task_constants(consts: np.ndarray, codes: np.ndarray) -> tuple:
-    """(step_size, threshold, dense, frame, end_on_collision, end_on_success) from the packed constants."""
+    """(step_size, threshold, dense, frame, end_on_collision, end_on_success, collision mode)
+    from the packed constants."""
     return (
         consts[_STEP_SIZE],
         consts[_THRESHOLD],
@@ -199,6 +318,7 @@ def _task_constants(consts: np.ndarray, codes: np.ndarray) -> tuple:
         codes[_FRAME],
         codes[_END_ON_COLLISION] != 0,
         codes[_END_ON_SUCCESS] != 0,
+        codes[_COLLISION],
     )
 
 
@@ -256,7 +376,7 @@ def compiled_step(
 ):
     """One step of every active agent on the compiled backend: move, collide, reward, observe.
 
-    ``actions`` is any C-contiguous float64 array of n * 3 values; ``scratch`` is (7, 3)
+    ``actions`` is any C-contiguous float64 array of n * 3 values; ``scratch`` is (11, 3)
     float64. Writes the outputs (observation rows of inactive agents are left as they are)
     and returns False, before changing anything, if an action is not finite.
     """
@@ -268,7 +388,7 @@ def compiled_step(
         for a in range(3):
             if not np.isfinite(actions[i, a]):
                 return False
-    step_size, threshold, dense, frame, end_on_collision, end_on_success = _task_constants(consts, codes)
+    step_size, threshold, dense, frame, end_on_collision, end_on_success, mode = _task_constants(consts, codes)
     bounds = consts[_BOUNDS : _BOUNDS + 6].reshape((2, 3))
     inv_res, occ_thres, max_val, tshift = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL], codes[_TSHIFT]
     dda, act, target = scratch[:5], scratch[5], scratch[6]
@@ -280,6 +400,23 @@ def compiled_step(
         collided = not (_inside(state[POS, i], bounds) and _inside(target, bounds)) or segment_blocked(
             state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
         )
+        if collided and mode != STAY:
+            _blocked_move(
+                i,
+                state,
+                mode,
+                step_size,
+                bounds,
+                inv_res,
+                max_val,
+                tshift,
+                occ_thres,
+                table,
+                coarse_val,
+                coarse_brick,
+                bricks,
+                scratch,
+            )
         _finish_move(
             i,
             collided,
@@ -292,6 +429,7 @@ def compiled_step(
             frame,
             end_on_collision,
             end_on_success,
+            mode == STAY,
             achieved,
             desired,
             values,
@@ -347,12 +485,38 @@ def clip_targets(active, state, actions, consts):
     return acts, targets
 
 
+def blocked_moves(
+    starts: np.ndarray, targets: np.ndarray, mode: int, step_size: float, collides: Callable
+) -> tuple[np.ndarray, np.ndarray]:
+    """Octomap backend: ``_blocked_move`` on a batch, (ends, steps taken), with
+    ``collides(starts, ends)`` as its query; the same operations in the same order."""
+
+    def free_fraction(origin: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        whole = ~collides(origin, origin + 1.0 * delta)
+        lo, hi = np.zeros(len(origin)), np.ones(len(origin))
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            free = ~collides(origin, origin + mid[:, None] * delta)
+            lo, hi = np.where(free, mid, lo), np.where(free, hi, mid)
+        return np.where(whole, 1.0, lo)
+
+    delta = targets - starts
+    t = free_fraction(starts, delta)
+    ends = starts + t[:, None] * delta
+    if mode == SLIDE:
+        for axis in range(3):
+            axis_delta = np.zeros_like(delta)
+            axis_delta[:, axis] = delta[:, axis] - t * delta[:, axis]
+            ends = ends + free_fraction(ends, axis_delta)[:, None] * axis_delta
+    return ends, (ends - starts) / step_size
+
+
 @jit
 def finish_moves(active, collided, acts, targets, state, consts, codes, achieved, desired, values, flags):
     """Octomap backend, after its collision queries: the rest of ``compiled_step`` but the observation."""
     n = state.shape[1]
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
-    step_size, threshold, dense, frame, end_on_collision, end_on_success = _task_constants(consts, codes)
+    step_size, threshold, dense, frame, end_on_collision, end_on_success, mode = _task_constants(consts, codes)
     for i in range(n):
         if active[i]:
             _finish_move(
@@ -367,6 +531,7 @@ def finish_moves(active, collided, acts, targets, state, consts, codes, achieved
                 frame,
                 end_on_collision,
                 end_on_success,
+                mode == STAY,
                 achieved,
                 desired,
                 values,
@@ -407,7 +572,7 @@ def start_episode(state, i, start, goal, consts):
 @jit
 def rewards(achieved, desired, consts, codes):
     """``compute_reward`` on (k, 3) float64 goals: the reward a step gives, for any goals."""
-    step_size, threshold, dense, frame, _, _ = _task_constants(consts, codes)
+    step_size, threshold, dense, frame, _, _, _ = _task_constants(consts, codes)
     out = np.empty(achieved.shape[0])
     for k in range(achieved.shape[0]):
         out[k] = _reward(

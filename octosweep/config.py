@@ -18,7 +18,7 @@ from typing import Any, Mapping, Optional, cast
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from envs.options import BackendName, GoalFrame, ObservationType, RewardType
+from envs.options import BackendName, CollisionMode, GoalFrame, ObservationType, RewardType
 
 
 def plain(option: Any) -> Any:
@@ -255,6 +255,8 @@ class Config:
     reward_type: RewardType = RewardType.sparse
     observation_type: ObservationType = ObservationType.continuous
     goal_frame: GoalFrame = GoalFrame.absolute
+    # What a blocked move does (docs/environments.md, Collisions); stay is the thesis's.
+    collision: CollisionMode = CollisionMode.stay
     backend: BackendName = BackendName.compiled
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)

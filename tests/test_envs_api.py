@@ -125,6 +125,24 @@ def test_collision_keeps_position_and_zeroes_step():
     np.testing.assert_array_equal(obs["achieved_goal"], 0)
 
 
+@pytest.mark.parametrize("mode", ["advance", "slide"])
+def test_blocked_move_advances_to_what_it_hit_and_slides_along_it(mode):
+    """A move into the room's -x end (at x = -10) stops just before it; slide keeps the y part."""
+    env = envs.OctreeEnv(
+        map=ROOM, start_range=[-9.2, 0, 0], goal_range=[7.5, 0, 0], goal_frame="relative", collision=mode
+    )
+    env.reset(seed=0)
+    step = env.max_step_size
+    obs, _, terminated, _, info = env.step(np.array([-1.0, 0.5, 0]))
+    x, y, z = env.position
+    assert info["collision"] and not terminated
+    assert -10.0 < x < -10.0 + step / 2**9 and z == 0.0  # within the bisection's resolution
+    assert env.unwrapped.collides(env.position, env.position + [-step / 2**9, 0, 0])
+    # advance: the y part in proportion to the x part done; slide: all of it, along the face
+    assert y == (pytest.approx(0.5 * (x + 9.2) / -1.0) if mode == "advance" else 0.5 * step)
+    np.testing.assert_allclose(obs["achieved_goal"], (env.position - [-9.2, 0, 0]) / step, rtol=1e-6)
+
+
 def test_compute_reward_is_batched():
     for frame, reward_type in (("thesis", "sparse"), ("absolute", "sparse"), ("thesis", "dense")):
         env = envs.OctreeEnv(**KW, goal_frame=frame, reward_type=reward_type)
@@ -149,6 +167,7 @@ def test_compute_reward_is_batched():
         (dict(depth=0), "depth"),
         (dict(depth=17), "depth"),
         (dict(backend="gpu"), "backend"),
+        (dict(collision="bounce"), "collision"),
         (dict(max_step_size=-1.0), "max_step_size"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),
         (dict(goal_range=[7.5, 0]), "goal_range"),

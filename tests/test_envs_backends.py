@@ -103,20 +103,24 @@ def test_compiled_memory_is_bounded_on_geb079():
 
 
 @pytest.mark.parametrize(
-    "task_id, goal_frame",
+    "task_id, goal_frame, collision",
     [
-        ("octree/WallNear-v0", "thesis"),
-        ("octree/RandomDirectionDenseDiscrete-v0", "relative"),
-        ("octree/Office-v0", "absolute"),
+        ("octree/WallNear-v0", "thesis", "stay"),
+        ("octree/RandomDirectionDenseDiscrete-v0", "relative", "stay"),
+        ("octree/Office-v0", "absolute", "stay"),
+        ("octree/WallNear-v0", "relative", "advance"),
+        ("octree/Office-v0", "absolute", "slide"),
     ],
 )
-def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame):
+def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision):
     """The compiled backend's one-kernel step gives exactly the octomap backend's results."""
     import gymnasium as gym
 
     runs = []
     for backend in ("compiled", "octomap"):
-        env = gym.make(task_id, backend=backend, goal_frame=goal_frame, end_on_collision=True)
+        # Blocked moves that go on (advance, slide) need episodes that collisions do not end.
+        kwargs = dict(end_on_collision=collision == "stay", collision=collision)
+        env = gym.make(task_id, backend=backend, goal_frame=goal_frame, **kwargs)
         rng = np.random.default_rng(4)
         obs, _ = env.reset(seed=9)
         trace = [obs]
