@@ -170,64 +170,64 @@ def _along(start: np.ndarray, delta: np.ndarray, t: float, out: np.ndarray) -> N
         out[a] = start[a] + t * delta[a]
 
 
-# Not inlined: blocked moves are rare next to steps, and each copy of segment_blocked's walk
-# costs compile time.
-@jit_noalloc
-def _free_fraction(
+@jit_inline
+def _segment_free(
     start: np.ndarray,
-    delta: np.ndarray,
-    bounds: np.ndarray,
-    inv_res: float,
-    max_val: int,
-    tshift: int,
-    occ_thres: float,
+    end: np.ndarray,
+    consts: np.ndarray,
+    codes: np.ndarray,
     table: np.ndarray,
     coarse_val: np.ndarray,
     coarse_brick: np.ndarray,
     bricks: np.ndarray,
     dda: np.ndarray,
-    probe: np.ndarray,
-) -> float:
+) -> bool:
+    """Compiled backend: the move stays inside the map's bounds (a box: its ends suffice) and
+    touches no occupied or unknown voxel (``dda``: (5, 3) float64 work space)."""
+    bounds = consts[_BOUNDS : _BOUNDS + 6].reshape((2, 3))
+    return (
+        _inside(start, bounds)
+        and _inside(end, bounds)
+        and not segment_blocked(
+            start,
+            end,
+            consts[_INV_RES],
+            codes[_MAX_VAL],
+            codes[_TSHIFT],
+            consts[_OCC_THRES],
+            table,
+            coarse_val,
+            coarse_brick,
+            bricks,
+            dda,
+        )
+    )
+
+
+# Not inlined: blocked moves are rare next to steps, and each copy of segment_blocked's walk
+# costs compile time.
+@jit_noalloc
+def _free_fraction(start, delta, consts, codes, table, coarse_val, coarse_brick, bricks, dda, probe):
     """The largest t (1, or else a multiple of 2**-BISECTIONS, 0 if none) for which the move
-    from ``start`` by ``t * delta`` stays free. A free segment's every prefix is free, so
-    bisection finds it."""
-    _along(start, delta, 1.0, probe)
-    if _inside(probe, bounds) and not segment_blocked(
-        start, probe, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
-    ):
-        return 1.0
-    lo, hi = 0.0, 1.0
-    for _ in range(BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        _along(start, delta, mid, probe)
-        if _inside(probe, bounds) and not segment_blocked(
-            start, probe, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
-        ):
-            lo = mid
+    from ``start`` by ``t * delta`` is free: t = 1 first, then bisection (a free segment's
+    every prefix is free). ``blocked_moves`` is its twin on the octomap backend."""
+    lo, hi, t = 0.0, 1.0, 1.0
+    for k in range(BISECTIONS + 1):
+        _along(start, delta, t, probe)
+        if _segment_free(start, probe, consts, codes, table, coarse_val, coarse_brick, bricks, dda):
+            if k == 0:
+                return 1.0
+            lo = t
         else:
-            hi = mid
+            hi = t
+        t = 0.5 * (lo + hi)
     return lo
 
 
 @jit_noalloc
-def _blocked_move(
-    i: int,
-    state: np.ndarray,
-    mode: int,
-    step_size: float,
-    bounds: np.ndarray,
-    inv_res: float,
-    max_val: int,
-    tshift: int,
-    occ_thres: float,
-    table: np.ndarray,
-    coarse_val: np.ndarray,
-    coarse_brick: np.ndarray,
-    bricks: np.ndarray,
-    scratch: np.ndarray,
-) -> None:
-    """Where agent i's blocked move to ``scratch[6]`` ends in ``mode`` ADVANCE or SLIDE:
-    rewrites that target and the step ``scratch[5]`` it took (in step-size units).
+def _blocked_move(i, state, consts, codes, table, coarse_val, coarse_brick, bricks, scratch):
+    """Where agent i's blocked move to ``scratch[6]`` ends with collision mode ADVANCE or
+    SLIDE: rewrites that target and the step ``scratch[5]`` it took (in step-size units).
 
     ADVANCE goes as far along the move as free space allows. SLIDE then spends what is left
     of each axis's component on that axis alone, in the order x, y, z: voxels are
@@ -235,37 +235,21 @@ def _blocked_move(
     """
     dda, act, target = scratch[:5], scratch[5], scratch[6]
     delta, point, probe, axis_delta = scratch[7], scratch[8], scratch[9], scratch[10]
+    voxels = (table, coarse_val, coarse_brick, bricks)
     start = state[POS, i]
     for a in range(3):
         delta[a] = target[a] - start[a]
-    t = _free_fraction(
-        start, delta, bounds, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda, probe
-    )
+    t = _free_fraction(start, delta, consts, codes, *voxels, dda, probe)
     _along(start, delta, t, point)
-    if mode == SLIDE:
+    if codes[_COLLISION] == SLIDE:
         for axis in range(3):
             for a in range(3):
                 axis_delta[a] = 0.0
             axis_delta[axis] = delta[axis] - t * delta[axis]
-            s = _free_fraction(
-                point,
-                axis_delta,
-                bounds,
-                inv_res,
-                max_val,
-                tshift,
-                occ_thres,
-                table,
-                coarse_val,
-                coarse_brick,
-                bricks,
-                dda,
-                probe,
-            )
-            _along(point, axis_delta, s, point)
+            _along(point, axis_delta, _free_fraction(point, axis_delta, consts, codes, *voxels, dda, probe), point)
     for a in range(3):
         target[a] = point[a]
-        act[a] = (point[a] - start[a]) / step_size
+        act[a] = (point[a] - start[a]) / consts[_STEP_SIZE]
 
 
 @jit_inline
@@ -389,34 +373,15 @@ def compiled_step(
             if not np.isfinite(actions[i, a]):
                 return False
     step_size, threshold, dense, frame, end_on_collision, end_on_success, mode = _task_constants(consts, codes)
-    bounds = consts[_BOUNDS : _BOUNDS + 6].reshape((2, 3))
-    inv_res, occ_thres, max_val, tshift = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL], codes[_TSHIFT]
     dda, act, target = scratch[:5], scratch[5], scratch[6]
     for i in range(n):
         if not active[i]:
             _idle(i, values, flags)
             continue
         _clip_target(i, state, actions, step_size, act, target)
-        collided = not (_inside(state[POS, i], bounds) and _inside(target, bounds)) or segment_blocked(
-            state[POS, i], target, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, dda
-        )
+        collided = not _segment_free(state[POS, i], target, consts, codes, table, coarse_val, coarse_brick, bricks, dda)
         if collided and mode != STAY:
-            _blocked_move(
-                i,
-                state,
-                mode,
-                step_size,
-                bounds,
-                inv_res,
-                max_val,
-                tshift,
-                occ_thres,
-                table,
-                coarse_val,
-                coarse_brick,
-                bricks,
-                scratch,
-            )
+            _blocked_move(i, state, consts, codes, table, coarse_val, coarse_brick, bricks, scratch)
         _finish_move(
             i,
             collided,
@@ -492,13 +457,12 @@ def blocked_moves(
     ``collides(starts, ends)`` as its query; the same operations in the same order."""
 
     def free_fraction(origin: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        whole = ~collides(origin, origin + 1.0 * delta)
-        lo, hi = np.zeros(len(origin)), np.ones(len(origin))
-        for _ in range(BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            free = ~collides(origin, origin + mid[:, None] * delta)
-            lo, hi = np.where(free, mid, lo), np.where(free, hi, mid)
-        return np.where(whole, 1.0, lo)
+        lo, hi, t = np.zeros(len(origin)), np.ones(len(origin)), np.ones(len(origin))
+        for _ in range(BISECTIONS + 1):  # t = 1 first (once free, it stays at 1), then bisection
+            free = ~collides(origin, origin + t[:, None] * delta)
+            lo, hi = np.where(free, t, lo), np.where(free, hi, t)
+            t = 0.5 * (lo + hi)
+        return lo
 
     delta = targets - starts
     t = free_fraction(starts, delta)
