@@ -81,6 +81,16 @@ def single_env_episodes(agent: Any, cfg, n_episodes: int, seed: int) -> pd.DataF
             ),
             12,
         ),
+        # The same with blocked moves that slide: the top-level key reaches both kinds of env.
+        (
+            (
+                "task=empty_randomized",
+                "task.max_episode_steps=6",
+                "+task.kwargs.end_on_collision=true",
+                "collision=slide",
+            ),
+            12,
+        ),
     ],
 )
 def test_evaluation_episodes_are_the_single_env_episodes(overrides, n):
@@ -91,6 +101,7 @@ def test_evaluation_episodes_are_the_single_env_episodes(overrides, n):
     expected = single_env_episodes(trainer.agent, cfg, n, seed=5)
     trainer.close()
     assert max_step == trainer.train_env.max_step_size
+    assert trainer.train_env.octree.task.collision == cfg.collision
     assert sorted(frame.episode.unique()) == list(range(n))
     assert frame.groupby("episode").t.max().nunique() > 1  # episodes of different lengths
     pd.testing.assert_frame_equal(frame, expected)
