@@ -83,7 +83,7 @@ class ObsGoalNormalizer:
         for name, stats in self.stats.items():
             mean, std = stats.mean_std(self.eps)
             self._mean_inv_std[name] = (mean.astype(np.float32), (1.0 / std).astype(np.float32))
-        self._flat_stats: dict[tuple[str, ...], tuple[np.ndarray, ...]] = {}  # normalize_flat's
+        self._flat_stats: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}  # flat_stats's
 
     def _clip_raw(self, x: np.ndarray) -> np.ndarray:
         return np.clip(x, -self.obs_clip, self.obs_clip)
@@ -122,11 +122,7 @@ class ObsGoalNormalizer:
         raw = np.concatenate(parts, axis=1)
         if not self.enabled:
             return raw.astype(np.float32, copy=False)
-        stats = self._flat_stats.get(keys)
-        if stats is None:
-            pairs = [self._mean_inv_std["observation" if key == "observation" else "goal"] for key in keys]
-            stats = self._flat_stats[keys] = tuple(np.concatenate(column) for column in zip(*pairs, strict=True))
-        mean, inv_std = stats
+        mean, inv_std = self.flat_stats(keys)
         np.maximum(raw, -self.obs_clip, out=raw)
         np.minimum(raw, self.obs_clip, out=raw)
         x = raw.astype(np.float32, copy=False)
@@ -134,6 +130,16 @@ class ObsGoalNormalizer:
         np.multiply(x, inv_std, out=x)
         np.maximum(x, -self.clip, out=x)
         return np.minimum(x, self.clip, out=x)
+
+    def flat_stats(self, keys: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The float32 mean and 1/std of ``keys`` side by side, as :meth:`normalize_flat` lays
+        the keys out (both goal keys with the goals' one set)."""
+        stats = self._flat_stats.get(keys)
+        if stats is None:
+            pairs = [self._mean_inv_std["observation" if key == "observation" else "goal"] for key in keys]
+            means, inv_stds = zip(*pairs, strict=True)
+            stats = self._flat_stats[keys] = (np.concatenate(means), np.concatenate(inv_stds))
+        return stats
 
     def normalize_reward(self, reward: np.ndarray) -> np.ndarray:
         return reward
