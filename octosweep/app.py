@@ -174,7 +174,7 @@ def finish(
 ) -> None:
     """Rank 0's end of a run: the evaluation episodes, ``result.json``, and the trial told."""
     if reason != StopReason.pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
-        write_episodes(run_dir, trainer.agent, cfg, seed)
+        write_episodes(run_dir.path, trainer.agent, cfg, seed)
     write_json(run_dir.result_json, run_result(cfg, trainer, reason).to_json())
     run_dir.drop_previous()  # only a resume needs the set before
     if reporter is not None:

@@ -3,7 +3,9 @@
 Run at the end of training, or on a finished run directory:
 ``python -m octosweep.evaluate run_dir=outputs/... [episodes=N]``. Writes
 ``episodes.parquet`` (one row per step, columns in docs/CONTRACTS.md) and
-``evaluation.json`` into the run directory.
+``evaluation.json`` into the run directory. ``task=NAME [task.KEY=VALUE ...]`` evaluates the
+policy zero-shot on another task or map instead (the run's reward, observation type, goal
+frame and collision mode kept), into ``<run dir>/transfer/<task name>/``.
 
 The episodes are stepped as one batch by the trainer's own rollout (``run_rollout``), each
 env with its own evaluation seed, and end as the run's training episodes did
@@ -16,12 +18,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
+from gymnasium import spaces
+from hydra.errors import HydraException
 from omegaconf import DictConfig
 
+from octosweep.config import compose
 from octosweep.environment import SB3VectorEnv, env_kwargs, make_vector_env
 from octosweep.files import atomic_write, write_json
 from octosweep.run_files import EPISODE_COLUMNS
@@ -102,14 +108,14 @@ def episode_success(frame: pd.DataFrame) -> pd.Series:
     return frame.sort_values("t", kind="stable").groupby("episode").success.last()
 
 
-def write_episodes(run_dir: RunDir, agent: Any, cfg: DictConfig, seed: int, n_episodes: int | None = None) -> float:
-    """Evaluate, write ``episodes.parquet`` + ``evaluation.json``; return the success rate."""
+def write_episodes(directory: Path, agent: Any, cfg: DictConfig, seed: int, n_episodes: int | None = None) -> float:
+    """Evaluate, write ``episodes.parquet`` + ``evaluation.json`` into ``directory``; return the success rate."""
     n = int(cfg.task.eval_episodes if n_episodes is None else n_episodes)
     frame, max_step = run_episodes(agent, cfg, n, seed)
     success = float(episode_success(frame).mean()) if n else float("nan")
-    atomic_write(run_dir.path / "episodes.parquet", lambda f: frame.to_parquet(f, index=False))
+    atomic_write(directory / "episodes.parquet", lambda f: frame.to_parquet(f, index=False))
     write_json(
-        run_dir.path / "evaluation.json",
+        directory / "evaluation.json",
         {
             "task_id": cfg.task.id,
             "env_kwargs": env_kwargs(cfg),
@@ -122,28 +128,63 @@ def write_episodes(run_dir: RunDir, agent: Any, cfg: DictConfig, seed: int, n_ep
     return success
 
 
+def target_task(overrides: list[str]) -> DictConfig:
+    """The task config that ``task=NAME [task.KEY=VALUE ...]`` composes to."""
+    try:
+        return compose(*overrides).task
+    except HydraException as error:
+        raise ValueError(f"bad target {' '.join(overrides)!r}: {str(error).splitlines()[0]}") from None
+
+
+def check_inputs(agent: Any, cfg: DictConfig) -> None:
+    """A ValueError unless ``cfg``'s task gives observations of the shapes ``agent`` trained on
+    (a task's observation has more layers where its map is larger: Office's 130 values, a room's 26)."""
+    env = make_vector_env(cfg, 1)
+    theirs, ours = cast(spaces.Dict, env.observation_space), cast(spaces.Dict, agent.observation_space)
+    env.close()
+    for key in ours.spaces:
+        if theirs[key].shape != ours[key].shape:
+            raise ValueError(
+                f"task {cfg.task.name} gives {key} of shape {theirs[key].shape}, the policy reads {ours[key].shape}"
+            )
+
+
+def _is_task_key(key: str) -> bool:
+    return key.lstrip("+").split(".")[0] == "task"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m octosweep.evaluate run_dir=DIR [episodes=N]``."""
+    """``python -m octosweep.evaluate run_dir=DIR [episodes=N] [task=NAME [task.KEY=VALUE ...]]``."""
     parser = argparse.ArgumentParser(
         prog="python -m octosweep.evaluate",
         description=__doc__.strip().splitlines()[0],
-        epilog="arguments: run_dir=DIR (required), episodes=N (default: the task's)",
+        epilog="arguments: run_dir=DIR (required), episodes=N (default: the task's), task=NAME and task.KEY=VALUE"
+        " (another task or map: zero-shot, into <run_dir>/transfer/<task name>/)",
     )
     parser.add_argument("settings", nargs="*", metavar="KEY=VALUE")
     settings = dict(s.partition("=")[::2] for s in parser.parse_args(argv).settings)
-    unknown = set(settings) - {"run_dir", "episodes"}
+    target = [f"{key}={value}" for key, value in settings.items() if _is_task_key(key)]
+    unknown = {key for key in settings if not _is_task_key(key)} - {"run_dir", "episodes"}
     if unknown or "run_dir" not in settings:
         parser.error(f"unknown setting {sorted(unknown)[0]!r}" if unknown else "run_dir=DIR is required")
+    if target and "task" not in settings:
+        parser.error("task.KEY=VALUE needs task=NAME: the target task they change")
     try:
         run_dir = RunDir(settings["run_dir"])
         trainer = Trainer.from_run_dir(run_dir)
+        cfg, out = trainer.cfg, run_dir.path
+        if target:
+            cfg = cfg.copy()
+            cfg.task = target_task(target)
+            check_inputs(trainer.agent, cfg)
+            out = run_dir.path / "transfer" / cfg.task.name
         episodes = int(settings["episodes"]) if "episodes" in settings else None
-        success = write_episodes(run_dir, trainer.agent, trainer.cfg, trainer.cfg.seed, episodes)
+        success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes)
         trainer.close()
     except (ValueError, FileNotFoundError) as error:
         print(f"octosweep.evaluate: error: {error}", file=sys.stderr)
         return 2
-    print(f"{run_dir.path}: success rate {success:.3f} over the episodes in {run_dir.path / 'episodes.parquet'}")
+    print(f"{out}: success rate {success:.3f} over the episodes in {out / 'episodes.parquet'}")
     return 0
 
 

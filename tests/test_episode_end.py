@@ -167,7 +167,7 @@ def test_evaluation_follows_the_episode_end(tmp_path):
             expected = frame.groupby("episode").success.any()
         assert (episode_success(frame) == expected).all()
         run_dir = RunDir(tmp_path / episode_end)
-        rate = write_episodes(run_dir, policy, cfg, seed=0, n_episodes=n)
+        rate = write_episodes(run_dir.path, policy, cfg, seed=0, n_episodes=n)
         evaluation = json.loads((run_dir.path / "evaluation.json").read_text())
         assert rate == evaluation["success_rate"] == expected.mean()
         rates[episode_end] = rate

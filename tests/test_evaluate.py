@@ -3,18 +3,22 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import TINY
+from conftest import TINY, run_job
 
+import envs
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
 from octosweep.environment import env_kwargs
-from octosweep.evaluate import run_episodes
+from octosweep.evaluate import main, run_episodes
+from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
 from octosweep.trainer import Trainer
 
@@ -105,3 +109,50 @@ def test_evaluation_episodes_are_the_single_env_episodes(overrides, n):
     assert sorted(frame.episode.unique()) == list(range(n))
     assert frame.groupby("episode").t.max().nunique() > 1  # episodes of different lengths
     pd.testing.assert_frame_equal(frame, expected)
+
+
+def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
+    """``task=NAME`` evaluates a run's policy on a task it never trained on: the episodes of
+    that task's envs (the single-env reference), with the run's own frame and observation,
+    into transfer/<task>/, the run's own evaluation untouched."""
+    run = tmp_path / "run"
+    run_job(run, *TINY, "task=empty_randomized", "goal_frame=relative", "epochs=1", "evaluate=false")
+    assert main([f"run_dir={run}", "task=wall_near", "task.max_episode_steps=8", "episodes=4"]) == 0
+    out = run / "transfer" / "WallNear"
+    assert str(out) in capsys.readouterr().out
+    assert not (run / "episodes.parquet").exists()
+
+    trainer = Trainer.from_run_dir(RunDir(run))
+    target = trainer.cfg.copy()
+    target.task = compose("task=wall_near", "task.max_episode_steps=8").task
+    expected = single_env_episodes(trainer.agent, target, 4, seed=trainer.cfg.seed)
+    trainer.close()
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet"), expected)
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert evaluation["task_id"] == "octree/WallNear-v0" and evaluation["env_kwargs"]["goal_frame"] == "relative"
+
+    # A map file as the target: the office scan, start and goal drawn in its free space.
+    bt = Path(envs.__file__).parent / "data" / "geb079.bt"
+    assert main([f"run_dir={run}", "task=map", f"task.kwargs.map={bt}", "task.max_episode_steps=5", "episodes=2"]) == 0
+    assert pd.read_parquet(run / "transfer" / "Map" / "episodes.parquet").episode.nunique() == 2
+
+
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (["task=nowhere"], "bad target 'task=nowhere': In 'config': Could not find 'task/nowhere'"),
+        (["task.max_episode_steps=5"], "task.KEY=VALUE needs task=NAME"),
+        # Office's observation reads more layers of its larger tree than a room's.
+        (["task=office"], "task Office gives observation of shape (130,), the policy reads (26,)"),
+    ],
+)
+def test_a_bad_target_is_one_line(tmp_path, capsys, settings, message):
+    run = tmp_path / "run"
+    run_job(run, *TINY, "epochs=1", "evaluate=false")
+    try:
+        code = main([f"run_dir={run}", *settings])
+    except SystemExit as exit_:
+        code = exit_.code
+    err = capsys.readouterr().err
+    # The error's one line (argparse's usage line before it, for a mistake in the arguments).
+    assert code == 2 and message in err.strip().splitlines()[-1] and "Traceback" not in err
