@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import shutil
@@ -71,6 +72,10 @@ def run_command(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, st
     from octosweep.__main__ import cli
 
     argv, sys.argv = sys.argv, ["octosweep", *args]
+    # Hydra's job logging binds handlers to this test's captured streams, closed after it: a
+    # later test's log line would print logging's own traceback ("--- Logging error ---").
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
     code = 0
     try:
         cli()
@@ -79,6 +84,7 @@ def run_command(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, st
     finally:
         sys.argv = argv
         GlobalHydra.instance().clear()
+        root.handlers[:], root.level = handlers, level
     return code, capsys.readouterr().err
 
 
