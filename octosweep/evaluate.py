@@ -30,6 +30,7 @@ from omegaconf import DictConfig
 from octosweep.config import compose
 from octosweep.environment import SB3VectorEnv, env_kwargs, make_vector_env
 from octosweep.files import atomic_write, write_json
+from octosweep.run_dir_cli import parse_settings, run_tool
 from octosweep.run_files import EPISODE_COLUMNS
 from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
@@ -161,15 +162,12 @@ def main(argv: list[str] | None = None) -> int:
         epilog="arguments: run_dir=DIR (required), episodes=N (default: the task's), task=NAME and task.KEY=VALUE"
         " (another task or map: zero-shot, into <run_dir>/transfer/<task name>/)",
     )
-    parser.add_argument("settings", nargs="*", metavar="KEY=VALUE")
-    settings = dict(s.partition("=")[::2] for s in parser.parse_args(argv).settings)
+    settings = parse_settings(parser, argv, lambda key: _is_task_key(key) or key in ("run_dir", "episodes"))
     target = [f"{key}={value}" for key, value in settings.items() if _is_task_key(key)]
-    unknown = {key for key in settings if not _is_task_key(key)} - {"run_dir", "episodes"}
-    if unknown or "run_dir" not in settings:
-        parser.error(f"unknown setting {sorted(unknown)[0]!r}" if unknown else "run_dir=DIR is required")
     if target and "task" not in settings:
         parser.error("task.KEY=VALUE needs task=NAME: the target task they change")
-    try:
+
+    def work() -> str:
         run_dir = RunDir(settings["run_dir"])
         trainer = Trainer.from_run_dir(run_dir)
         cfg, out = trainer.cfg, run_dir.path
@@ -181,11 +179,9 @@ def main(argv: list[str] | None = None) -> int:
         episodes = int(settings["episodes"]) if "episodes" in settings else None
         success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes)
         trainer.close()
-    except (ValueError, FileNotFoundError) as error:
-        print(f"octosweep.evaluate: error: {error}", file=sys.stderr)
-        return 2
-    print(f"{out}: success rate {success:.3f} over the episodes in {out / 'episodes.parquet'}")
-    return 0
+        return f"{out}: success rate {success:.3f} over the episodes in {out / 'episodes.parquet'}"
+
+    return run_tool(parser.prog, work)
 
 
 if __name__ == "__main__":

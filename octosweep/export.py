@@ -40,6 +40,7 @@ from octosweep.agents import GoalInputs, HerAgent
 from octosweep.environment import env_kwargs
 from octosweep.files import atomic_write, write_json
 from octosweep.normalizer import GOAL_KEYS, ObsGoalNormalizer
+from octosweep.run_dir_cli import parse_settings, run_tool
 from octosweep.rundir import RunDir
 from octosweep.trainer import Trainer
 
@@ -202,20 +203,15 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.strip().splitlines()[0],
         epilog="arguments: run_dir=DIR (required), out=DIR (default: <run_dir>/export)",
     )
-    parser.add_argument("settings", nargs="*", metavar="KEY=VALUE")
-    settings = dict(s.partition("=")[::2] for s in parser.parse_args(argv).settings)
-    unknown = set(settings) - {"run_dir", "out"}
-    if unknown or "run_dir" not in settings:
-        parser.error(f"unknown setting {sorted(unknown)[0]!r}" if unknown else "run_dir=DIR is required")
-    try:
+    settings = parse_settings(parser, argv, {"run_dir", "out"}.__contains__)
+
+    def work() -> str:
         run_dir = RunDir(settings["run_dir"])
         out = Path(settings.get("out") or run_dir.path / "export")
         export(run_dir, out)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"octosweep.export: error: {error}", file=sys.stderr)
-        return 2
-    print(f"{out}: policy.zip (SB3), policy.pt2 (torch.export) and env.json of {run_dir.path}")
-    return 0
+        return f"{out}: policy.zip (SB3), policy.pt2 (torch.export) and env.json of {run_dir.path}"
+
+    return run_tool(parser.prog, work)
 
 
 if __name__ == "__main__":
