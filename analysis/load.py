@@ -19,6 +19,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import pandas as pd
 import yaml
 
+from octosweep.config import cycles_per_epoch
 from octosweep.config import flatten as flatten_config
 from octosweep.identity import changes_since, read_identity
 from octosweep.run_files import EPISODE_COLUMNS, SOLVED_FIELDS
@@ -250,6 +251,10 @@ def _load_one(
             # When test success first held the solve threshold (null costs: never).
             **{f"solved_{name}": solved.get(name) for name in SOLVED_COLUMNS},
             "epochs_done": len(progress),  # one row per finished epoch
+            # n_cycles, or what protocol.epoch_updates makes of it.
+            "cycles_per_epoch": cycles_per_epoch(
+                {key: config.get(f"protocol.{key}") for key in ("n_cycles", "n_batches", "epoch_updates")}
+            ),
             "has_episodes": episodes is not None,
         }
     )
@@ -310,6 +315,7 @@ _NON_CONFIG = (
     "objective_name",
     *(f"solved_{name}" for name in SOLVED_COLUMNS),
     "epochs_done",
+    "cycles_per_epoch",
     "has_episodes",
 )
 

@@ -141,7 +141,7 @@ def protocol_note(runs: pd.DataFrame, cells: Sequence[str] = ("task", "variant")
         f"test success of an epoch, the final one included, from {_spread(column('protocol.n_test_rollouts'))} "
         f"test rollouts per rank x {_spread(column('mpi.ranks'))} rank(s)",
         f"evaluation episodes per seed (episodes.parquet): {'none' if evaluation == '?' else evaluation}",
-        f"budget {_spread(column('epochs'))} epochs x {_spread(column('protocol.n_cycles'))} cycles x "
+        f"budget {_spread(column('epochs'))} epochs x {_spread(column('cycles_per_epoch'))} cycles x "
         f"{_spread(column('protocol.n_batches'))} batches (updates per rank; "
         f"{_spread(column('protocol.rollouts_per_cycle'))} rollouts per cycle), "
         f"epochs done: {_spread(column('epochs_done'))}",

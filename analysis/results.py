@@ -266,9 +266,9 @@ def _budget(runs: pd.DataFrame) -> str:
 
 def _train_episodes(runs: pd.DataFrame) -> str:
     """Training episodes per epoch (cycles x rollouts per cycle), as the runs' configs set them."""
-    if not {"protocol.n_cycles", "protocol.rollouts_per_cycle"} <= set(runs):
+    if not {"cycles_per_epoch", "protocol.rollouts_per_cycle"} <= set(runs):
         return "all"
-    per_epoch = (runs["protocol.n_cycles"] * runs["protocol.rollouts_per_cycle"]).dropna().astype(int).unique()
+    per_epoch = (runs["cycles_per_epoch"] * runs["protocol.rollouts_per_cycle"]).dropna().astype(int).unique()
     return " or ".join(map(str, sorted(per_epoch))) or "all"
 
 

@@ -166,6 +166,11 @@ class ProtocolConfig:
     # from a reset. Test rollouts always have the whole T.
     rollout_share: float = 1.0
     n_batches: int = 40
+    # An epoch of at least this many gradient steps instead of n_cycles cycles: the fewest
+    # whole cycles of n_batches that reach it. A search that varies n_batches sets it, so that
+    # every trial is tested (and seen by the pruner) after the same updates, not after 10
+    # cycles of whatever size it drew. null: n_cycles.
+    epoch_updates: Optional[int] = None
     batch_size: int = 256
     n_test_rollouts: int = 10
     episode_end: EpisodeEnd = EpisodeEnd.terminate
@@ -370,6 +375,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "protocol.rollouts_per_cycle": (lambda v: v >= 1, ">= 1"),
     "protocol.rollout_share": (lambda v: 0 < v <= 1, "in (0, 1]"),
     "protocol.n_batches": (lambda v: v >= 0, ">= 0"),
+    "protocol.epoch_updates": (lambda v: v is None or v >= 1, ">= 1 or null"),
     "protocol.batch_size": (lambda v: v >= 1, ">= 1"),
     "protocol.n_test_rollouts": (lambda v: v >= 1, ">= 1"),
     "objective.threshold": (lambda v: 0 <= v <= 1, "in [0, 1]"),
@@ -425,3 +431,12 @@ def solve_threshold(cfg: DictConfig) -> float:
     """The test success at which a run counts as solved: ``stop.threshold`` when the run
     stops on it, else ``objective.threshold``."""
     return float(cfg.objective.threshold if cfg.stop.threshold is None else cfg.stop.threshold)
+
+
+def cycles_per_epoch(protocol: Mapping[str, Any]) -> int:
+    """The cycles an epoch runs: ``n_cycles``, or with ``epoch_updates`` set the fewest whole
+    cycles of ``n_batches`` gradient steps that reach it (``n_cycles`` where a cycle has none)."""
+    epoch_updates, n_batches = protocol.get("epoch_updates"), int(protocol["n_batches"])
+    if epoch_updates is None or n_batches == 0:
+        return int(protocol["n_cycles"])
+    return -(-int(epoch_updates) // n_batches)

@@ -1,6 +1,7 @@
 """The thesis's training protocol (docs/environments.md, Agent and training protocol), one epoch at a time.
 
-An epoch is ``n_cycles`` cycles; a cycle collects ``rollouts_per_cycle`` episodes of T steps
+An epoch is ``n_cycles`` cycles (or as many as make ``epoch_updates`` gradient steps:
+octosweep.config.cycles_per_epoch); a cycle collects ``rollouts_per_cycle`` episodes of T steps
 (``rollout_share`` of them) with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
 replay buffer, runs ``n_batches`` gradient steps and Polyak-averages the targets once. At the
 end of an epoch ``n_test_rollouts`` deterministic episodes give the test success rate
@@ -27,7 +28,7 @@ import torch as th
 from omegaconf import DictConfig, OmegaConf
 
 from octosweep.agents import HerAgent, UpdateStats, make_agent
-from octosweep.config import Config
+from octosweep.config import Config, cycles_per_epoch
 from octosweep.distributed import Comm, LocalComm
 from octosweep.environment import SB3VectorEnv, make_vector_env
 from octosweep.normalizer import ObsGoalNormalizer
@@ -92,6 +93,7 @@ class Trainer:
         # At least 2 steps: a rollout of first steps alone shows nothing of what comes after
         # them (RandomDirection's T is 2).
         self.rollout_steps = min(self.T, max(2, round(protocol.rollout_share * self.T)))
+        self.n_cycles = cycles_per_epoch(protocol)
         self.train_env = make_vector_env(cfg, protocol.rollouts_per_cycle)
         self.test_env = make_vector_env(cfg, protocol.n_test_rollouts)
         # Each rollout slot of the replay buffer must hold a whole training episode (SB3's HER
@@ -173,7 +175,7 @@ class Trainer:
             self.tally = EpochTally()
         protocol = self.cfg.protocol
         try:
-            while self.cycle < protocol.n_cycles:
+            while self.cycle < self.n_cycles:
                 result = self.rollout(self.train_env, stream_seed(self.seed, self.epoch, self.cycle), train=True)
                 self.tally.train_successes += result.successes
                 self.normalizer.sync(self.comm)
@@ -181,7 +183,7 @@ class Trainer:
                 self.agent.end_cycle()
                 self._check_identical()
                 self.cycle += 1
-                if self.cycle < protocol.n_cycles and stop is not None and stop():
+                if self.cycle < self.n_cycles and stop is not None and stop():
                     return None
             test = self.rollout(self.test_env, stream_seed(self.seed, self.epoch, TEST_STREAM), train=False)
         finally:

@@ -51,6 +51,15 @@ def test_run_directory_holds_everything(tmp_path, tiny):
     assert not list(run.rglob("*.tmp"))
 
 
+def test_epoch_updates_sizes_an_epoch_in_gradient_steps(tmp_path, tiny):
+    # 5 updates an epoch in cycles of 2 batches: 3 cycles (6 updates), whatever n_cycles says.
+    run = tmp_path / "run"
+    run_app(*tiny, "epochs=2", "protocol.n_batches=2", "protocol.epoch_updates=5", f"hydra.run.dir={run}")
+    progress = pd.read_csv(run / "progress.csv")
+    assert progress.updates.tolist() == [6, 12]
+    assert progress.env_steps.tolist() == [12, 24]  # 3 cycles x 2 envs x T=2 steps
+
+
 def test_same_seed_same_progress(tmp_path, tiny):
     frames = []
     for name in ("a", "b"):

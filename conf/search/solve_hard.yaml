@@ -18,7 +18,10 @@ name: solve_hard
 goal_frame: absolute
 epochs: 1000      # the CPU budget ends a run first
 protocol:
-  n_cycles: 10
+  # Every trial tested after each 400 updates (her_ddpg's 10 cycles of 40), whatever n_batches
+  # it drew: 10 cycles of 160 cost an expensive agent past the pruner's first rung before its
+  # first report.
+  epoch_updates: 400
 stop:
   threshold: 0.9
   patience: 2     # WallFar's test success flips 0 / 1 before it settles
