@@ -52,6 +52,7 @@ from analysis.planner import VoxelPlanner, episode_summary, spl_table, spl_terms
 from analysis.prepare import evaluation_steps, first_episode
 from analysis.stats import final_success, format_time_to_solve_table, headline_table, time_to_solve_table
 from analysis.trajectory3d import episode_figure, figures_html
+from analysis.transfer import TRANSFER_DIR, evaluations, per_seed, planner_lookup, transfer_matrix, transfer_table
 
 # Optuna artefacts the sweeper leaves in a sweep directory (kept generic: any PNG there).
 STUDY_DIRS = ("study", "optuna")
@@ -408,6 +409,25 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
         report.add("Planner reference and SPL", note("No map available."), *(note(p) for p in sorted(set(problems))))
 
 
+def _transfer_section(report: Report, runset: RunSet, runs: pd.DataFrame, n_boot: int) -> None:
+    """The transfer matrix (analysis.transfer), where some run was evaluated on another target."""
+    if not any((Path(path) / TRANSFER_DIR).is_dir() for path in runs["path"]):
+        return
+    seeds = per_seed(evaluations(runs, runset.episodes), planner_lookup())
+    matrix = transfer_matrix(transfer_table(seeds, runs, n_boot))
+    report.add(
+        "Transfer matrix",
+        note(
+            "Rows: the task and variant a policy trained on; columns: the target it was evaluated on "
+            "(its own task: the run's evaluation; others: python -m octosweep.evaluate run_dir=RUN task=NAME, "
+            "zero-shot). Each cell: success rate, SPL against the A* planner on the target map and collisions "
+            "per episode, each the IQM over seeds with its bootstrap 95 % CI."
+        ),
+        table(matrix, "transfer"),
+        *(note(p) for p in seeds.attrs["problems"]),
+    )
+
+
 def _study_section(report: Report, roots: Sequence[Path]) -> None:
     parts = []
     for root in roots:
@@ -444,6 +464,7 @@ def build_report(
         lambda: _time_to_solve_section(report, runs),
         lambda: _metrics_section(report, runset, runs),
         *([lambda: _map_sections(report, runset, runs, max_octree_plots)] if maps else []),
+        *([lambda: _transfer_section(report, runset, runs, n_boot)] if maps else []),
         lambda: _study_section(report, roots),
         # The reference tables last, folded: the page opens with the answer, not with every run.
         lambda: _runs_section(report, runset, runs),

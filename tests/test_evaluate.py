@@ -14,10 +14,13 @@ import pytest
 from conftest import TINY, run_job
 
 import envs
+from analysis.load import load_runs
+from analysis.report import build_report
+from analysis.transfer import evaluations, per_seed, planner_lookup, transfer_matrix, transfer_table
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
 from octosweep.environment import env_kwargs
-from octosweep.evaluate import main, run_episodes
+from octosweep.evaluate import episode_success, main, run_episodes
 from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
 from octosweep.trainer import Trainer
@@ -135,6 +138,39 @@ def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     bt = Path(envs.__file__).parent / "data" / "geb079.bt"
     assert main([f"run_dir={run}", "task=map", f"task.kwargs.map={bt}", "task.max_episode_steps=5", "episodes=2"]) == 0
     assert pd.read_parquet(run / "transfer" / "Map" / "episodes.parquet").episode.nunique() == 2
+
+
+def test_transfer_matrix_reads_each_seeds_own_and_zero_shot_episodes(tmp_path, capsys):
+    """The report's transfer matrix: a row per training task, a column per target (the run's
+    own task from its evaluation, others from transfer/), each cell over the seeds."""
+    sweep = tmp_path / "sweep"
+    for seed in (0, 1):
+        run = sweep / f"seed{seed}"
+        run_job(run, *TINY, "task=empty_randomized", "task.max_episode_steps=8", "epochs=1", f"seed={seed}")
+        assert main([f"run_dir={run}", "task=wall_near", "task.max_episode_steps=8", "episodes=4"]) == 0
+    runset = load_runs([sweep])
+    runs = runset.runs.assign(variant="her_ddpg")
+    seeds = per_seed(evaluations(runs, runset.episodes), planner_lookup())
+    assert sorted(zip(seeds["run"], seeds["target"], strict=True)) == [
+        (run, target) for run in sorted(runs["run"]) for target in ("EmptyRandomized", "WallNear")
+    ]
+    for row in seeds.itertuples():
+        folder = Path(runs.set_index("run").loc[row.run, "path"])
+        folder = folder if row.target == "EmptyRandomized" else folder / "transfer" / row.target
+        episodes = pd.read_parquet(folder / "episodes.parquet")
+        assert row.episodes == episodes.episode.nunique() == (3 if row.target == "EmptyRandomized" else 4)
+        assert row.success == episode_success(episodes).mean()
+        assert row.collisions == episodes.groupby("episode").collision.sum().mean()
+        assert 0 <= row.spl <= row.success  # SPL counts successes only, each at most 1
+    table = transfer_table(seeds, runs, n_boot=200)
+    assert table["seeds"].tolist() == [2, 2]
+    assert (table["success_low"] <= table["success"]).all() and (table["success"] <= table["success_high"]).all()
+    matrix = transfer_matrix(table)
+    assert list(matrix.columns) == ["trained_on", "EmptyRandomized", "WallNear"]
+    assert matrix["trained_on"].tolist() == ["EmptyRandomized / her_ddpg"]
+    assert "(2 seeds)" in matrix["WallNear"].iloc[0]
+    page = build_report([sweep], tmp_path / "report", n_boot=200, max_octree_plots=0).read_text()
+    assert page.count('data-table="transfer"') == 1 and "WallNear" in page
 
 
 @pytest.mark.parametrize(
