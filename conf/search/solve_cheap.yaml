@@ -2,7 +2,7 @@
 # solve_hard's search on a cheap pair, WallNear and EmptyRandomized (her_ddpg solves them in
 # about 100 and 25 CPU seconds), sized for `make tune` (20 minutes on 2 cores): the agent and
 # the four knobs that moved time to solve most by hand (search/space/few_knobs.yaml), tuning
-# seeds 1000-1001, 100 CPU seconds a run, 800 for the study; then the incumbent on test seeds
+# seed 1000 on each task, 100 CPU seconds a run, 800 for the study; then the incumbent on test seeds
 # 2000-2002 beside her_ddpg and her_fast, 400 CPU seconds a run (too few seeds for a claim:
 # give hydra.sweeper.validation.test_seeds=[2000,...,2009] for one).
 #   make tune          # python -m octosweep -m +search=solve_cheap, then python -m octosweep.validate
@@ -20,7 +20,7 @@ hydra:
     max_parallel: 4
   sweeper:
     max_cpu_s: 800
-    seeds_per_trial: 2
+    seeds_per_trial: 1   # a trial's two runs: twice the trials of two seeds, in the same 800
     variants: [task=wall_near, task=empty_randomized]
     sampler:
       n_startup_trials: 5
