@@ -135,6 +135,8 @@ def test_multirun_with_a_failing_job_finishes_the_others(tmp_path: Path) -> None
     # What the Optuna sweeper maps to PRUNED crosses the process boundary as itself.
     assert returns["x=3"].status is JobStatus.FAILED
     assert isinstance(returns["x=3"]._return_value, optuna.TrialPruned)
+    # The launcher's log says which of the two a FAILED job was.
+    assert "#0 COMPLETED in" in proc.stdout and "#1 FAILED in" in proc.stdout and "#2 PRUNED in" in proc.stdout
 
 
 def test_multirun_on_two_ranks_per_job(tmp_path: Path) -> None:

@@ -77,6 +77,13 @@ class JobFailed(CompactHydraException, RuntimeError):
     prints this exception's message alone where it would print a traceback for another)."""
 
 
+def _outcome(ret: JobReturn) -> str:
+    """How a job ended, for its log line: its status, or PRUNED where the app raised Optuna's
+    TrialPruned (Hydra's status for that is FAILED, like any exception's)."""
+    error = ret._return_value if ret.status == JobStatus.FAILED else None
+    return "PRUNED" if type(error).__name__ == "TrialPruned" else ret.status.name
+
+
 @dataclass
 class ChildJob:
     """One job of the multirun: its number, overrides, run directory and command line."""
@@ -120,7 +127,7 @@ class ChildJob:
         if ret is None:  # the child died before Hydra finished the job (or failed to start)
             ret = failed
             ret.return_value = JobFailed(self._no_result(code, requeues, stopped, output))
-        log.info("#%d %s in %.0f s (%s)", self.idx, ret.status.name, time.monotonic() - start, output)
+        log.info("#%d %s in %.0f s (%s)", self.idx, _outcome(ret), time.monotonic() - start, output)
         return ret
 
     def _no_result(self, code: Optional[int], requeues: int, stopped: bool, output: Path) -> str:
