@@ -17,7 +17,7 @@ stop:
 
 hydra:
   launcher:
-    max_parallel: 4
+    max_parallel: 2   # a trial's two runs together
   sweeper:
     max_cpu_s: 800
     seeds_per_trial: 1   # a trial's two runs: twice the trials of two seeds, in the same 800
