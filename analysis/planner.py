@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Protocol
+import json
+from pathlib import Path
+from typing import Callable, Protocol
 
 import numpy as np
 import pandas as pd
 
+from analysis.env import eval_env_spec, make_eval_env
 from analysis.octree_plot import voxel_grid
 
 _NEIGHBOURS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if d != (0, 0, 0)])
@@ -125,6 +128,26 @@ class VoxelPlanner:
 
 _SQRT2, _SQRT3 = float(np.sqrt(2.0)), float(np.sqrt(3.0))
 _EDGE_BATCH = 1 << 20  # segment tests per batch: 48 MB of end points
+
+
+PlannerLookup = Callable[[Path], tuple["VoxelPlanner", float]]
+
+
+def planner_lookup() -> PlannerLookup:
+    """A function from an evaluation's folder (its evaluation.json) to the planner of that
+    env's map and the env's distance threshold, one planner per distinct env: a map's graph
+    is built once however many runs and tables ask for it. Raises AnalysisError where the
+    env cannot be made again."""
+    cache: dict[str, tuple[VoxelPlanner, float]] = {}
+
+    def lookup(directory: Path) -> tuple[VoxelPlanner, float]:
+        key = json.dumps(eval_env_spec(directory), sort_keys=True)
+        if key not in cache:
+            world = make_eval_env(directory).unwrapped
+            cache[key] = (VoxelPlanner(world), float(world.distance_threshold))
+        return cache[key]
+
+    return lookup
 
 
 def _flat_steps(shape: tuple[int, ...]) -> np.ndarray:

@@ -48,11 +48,11 @@ from analysis.figures import figure_png
 from analysis.load import AnalysisError, RunSet, differing_keys, expand_roots, load_runs
 from analysis.metrics import aggregate_metrics, plot_step_metrics
 from analysis.octree_plot import env_occupancy, plot_octree_episode
-from analysis.planner import VoxelPlanner, episode_summary, spl_table, spl_terms
+from analysis.planner import PlannerLookup, episode_summary, planner_lookup, spl_table, spl_terms
 from analysis.prepare import evaluation_steps, first_episode
 from analysis.stats import final_success, format_time_to_solve_table, headline_table, time_to_solve_table
 from analysis.trajectory3d import episode_figure, figures_html
-from analysis.transfer import TRANSFER_DIR, evaluations, per_seed, planner_lookup, transfer_matrix, transfer_table
+from analysis.transfer import TRANSFER_DIR, evaluations, per_seed, transfer_matrix, transfer_table
 
 # Optuna artefacts the sweeper leaves in a sweep directory (kept generic: any PNG there).
 STUDY_DIRS = ("study", "optuna")
@@ -333,7 +333,9 @@ def _representatives(runs: pd.DataFrame) -> pd.DataFrame:
     return with_eps.groupby(["task", "variant"], sort=True).head(1)
 
 
-def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree_plots: int) -> None:
+def _map_sections(
+    report: Report, runset: RunSet, runs: pd.DataFrame, max_octree_plots: int, planner_of: PlannerLookup
+) -> None:
     """Octree plots (first episode of one run per task and variant) and the planner's SPL."""
     if runset.episodes.empty:
         return
@@ -341,19 +343,19 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
     problems: list[str] = []
 
     def env_of(run_id: str, path: str):
-        """(spec key, env) of a run, one env per distinct spec; (None, None) with a problem noted."""
+        """A run's evaluation env, one per distinct spec; None with a problem noted."""
         try:
             key = json.dumps(eval_env_spec(path), sort_keys=True)
             if key not in envs:
                 envs[key] = make_eval_env(path)
-            return key, envs[key]
+            return envs[key]
         except AnalysisError as exc:
             problems.append(f"{run_id}: {exc}")
-            return None, None
+            return None
 
     plots, views = [], []
     for _, run in tqdm(_representatives(runs).head(max_octree_plots).iterrows(), desc="octree plots", leave=False):
-        _, env = env_of(run["run"], run["path"])
+        env = env_of(run["run"], run["path"])
         if env is None:
             continue
         first = first_episode(runset.episodes, run["run"])
@@ -380,18 +382,16 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
 
     problems.clear()
     summary = episode_summary(runset.episodes)
-    planners: dict[str, VoxelPlanner] = {}
     lengths = np.full(len(summary), np.nan)
     thresholds = np.full(len(summary), np.nan)
     paths = runs.set_index("run")["path"]
     for i, row in tqdm(list(summary.iterrows()), desc="planner", leave=False):
-        key, env = env_of(row["run"], paths[row["run"]])
-        if env is None:
+        try:
+            planner, thresholds[i] = planner_of(Path(paths[row["run"]]))
+        except AnalysisError as exc:
+            problems.append(f"{row['run']}: {exc}")
             continue
-        if key not in planners:
-            planners[key] = VoxelPlanner(env.unwrapped)
-        lengths[i] = planners[key].path_length(row["start"], row["goal"])
-        thresholds[i] = env.unwrapped.distance_threshold
+        lengths[i] = planner.path_length(row["start"], row["goal"])
     known = ~np.isnan(lengths)
     if known.any():
         terms = spl_terms(summary[known].reset_index(drop=True), lengths[known], thresholds[known])
@@ -409,11 +409,13 @@ def _map_sections(report: Report, runset: RunSet, runs: pd.DataFrame, max_octree
         report.add("Planner reference and SPL", note("No map available."), *(note(p) for p in sorted(set(problems))))
 
 
-def _transfer_section(report: Report, runset: RunSet, runs: pd.DataFrame, n_boot: int) -> None:
+def _transfer_section(
+    report: Report, runset: RunSet, runs: pd.DataFrame, n_boot: int, planner_of: PlannerLookup
+) -> None:
     """The transfer matrix (analysis.transfer), where some run was evaluated on another target."""
     if not any((Path(path) / TRANSFER_DIR).is_dir() for path in runs["path"]):
         return
-    seeds = per_seed(evaluations(runs, runset.episodes), planner_lookup())
+    seeds = per_seed(evaluations(runs, runset.episodes), planner_of)
     matrix = transfer_matrix(transfer_table(seeds, runs, n_boot))
     report.add(
         "Transfer matrix",
@@ -458,13 +460,14 @@ def build_report(
     # Each root a configuration: its name joins the variant where two sweeps' labels would collide.
     runs = compare_variants(runset.runs, roots, by, runset.config_keys)
     report = Report(f"octosweep report: {', '.join(r.name or str(r) for r in roots)}")
+    planner_of = planner_lookup()  # the SPL table and the transfer matrix build each map's graph once
     steps = [
         lambda: _summary_section(report, runset, runs, n_boot),
         lambda: _aggregates_sections(report, runset, runs, n_boot),
         lambda: _time_to_solve_section(report, runs),
         lambda: _metrics_section(report, runset, runs),
-        *([lambda: _map_sections(report, runset, runs, max_octree_plots)] if maps else []),
-        *([lambda: _transfer_section(report, runset, runs, n_boot)] if maps else []),
+        *([lambda: _map_sections(report, runset, runs, max_octree_plots, planner_of)] if maps else []),
+        *([lambda: _transfer_section(report, runset, runs, n_boot, planner_of)] if maps else []),
         lambda: _study_section(report, roots),
         # The reference tables last, folded: the page opens with the answer, not with every run.
         lambda: _runs_section(report, runset, runs),

@@ -11,17 +11,14 @@ bootstrap 95 % CI.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
 
-from analysis.env import eval_env_spec, make_eval_env
 from analysis.load import AnalysisError
-from analysis.planner import VoxelPlanner, episode_summary, spl_terms
+from analysis.planner import PlannerLookup, episode_summary, spl_terms
 from analysis.stats import stratified_bootstrap_iqm
 
 TRANSFER_DIR = "transfer"  # octosweep.evaluate's folder of a run's zero-shot evaluations
@@ -41,32 +38,17 @@ class Evaluation:
 
 def evaluations(runs: pd.DataFrame, own_episodes: pd.DataFrame) -> list[Evaluation]:
     """Every run's own evaluation (the target is its training task) and its transfers."""
+    own = dict(tuple(own_episodes.groupby("run")))
     found = []
     for run in runs.itertuples():
-        own = own_episodes[own_episodes["run"] == run.run] if len(own_episodes) else own_episodes
-        if len(own):
-            found.append(Evaluation(run.run, str(run.task), Path(run.path), own))
+        if run.run in own:
+            found.append(Evaluation(run.run, str(run.task), Path(run.path), own[run.run]))
         for parquet in sorted((Path(run.path) / TRANSFER_DIR).glob("*/episodes.parquet")):
             found.append(Evaluation(run.run, parquet.parent.name, parquet.parent, pd.read_parquet(parquet)))
     return found
 
 
-def planner_lookup() -> Callable[[Path], tuple[VoxelPlanner, float]]:
-    """A function from an evaluation's folder to the planner of its env's map and the env's
-    distance threshold, one planner per distinct env (a map's graph is built once)."""
-    cache: dict[str, tuple[VoxelPlanner, float]] = {}
-
-    def lookup(directory: Path) -> tuple[VoxelPlanner, float]:
-        key = json.dumps(eval_env_spec(directory), sort_keys=True)
-        if key not in cache:
-            world = make_eval_env(directory).unwrapped
-            cache[key] = (VoxelPlanner(world), float(world.distance_threshold))
-        return cache[key]
-
-    return lookup
-
-
-def per_seed(found: list[Evaluation], planner_of: Callable[[Path], tuple[VoxelPlanner, float]]) -> pd.DataFrame:
+def per_seed(found: list[Evaluation], planner_of: PlannerLookup) -> pd.DataFrame:
     """One row per run and target: episodes, success rate, SPL and collisions per episode;
     SPL is NaN (and the problem listed in ``attrs["problems"]``) where the target's env
     cannot be made again."""
@@ -104,8 +86,8 @@ def transfer_table(seeds: pd.DataFrame, runs: pd.DataFrame, n_boot: int = 2000) 
     frame = seeds.merge(runs[["run", "task", "variant"]], on="run")
     rows = []
     for (task, variant, target), cell in frame.groupby(["task", "variant", "target"], sort=True):
-        row: dict = {"task": task, "variant": variant, "target": target, "seeds": len(cell)}
-        row["episodes"] = int(cell["episodes"].sum())
+        row = {"task": task, "variant": variant, "target": target}
+        row |= {"seeds": len(cell), "episodes": int(cell["episodes"].sum())}
         for metric in METRICS:
             values = cell[metric].dropna().to_numpy(float)
             point, low, high = stratified_bootstrap_iqm([values], n_boot=n_boot) if values.size else (np.nan,) * 3
@@ -118,21 +100,23 @@ def transfer_table(seeds: pd.DataFrame, runs: pd.DataFrame, n_boot: int = 2000) 
 def transfer_matrix(table: pd.DataFrame) -> pd.DataFrame:
     """``table`` as the matrix a reader scans: a row per training task / variant, a column
     per target, each cell "success % [CI] · SPL [CI] · collisions per episode [CI] (seeds)"."""
-
-    def cell(row: pd.Series) -> str:
-        def shown(metric: str, scale: float, fmt: str) -> str:
-            if np.isnan(row[metric]):
-                return "n/a"
-            low, high = row[f"{metric}_low"] * scale, row[f"{metric}_high"] * scale
-            return f"{row[metric] * scale:{fmt}} [{low:{fmt}}, {high:{fmt}}]"
-
-        return (
-            f"{shown('success', 100, '.0f')} % · SPL {shown('spl', 1, '.2f')} · "
-            f"{shown('collisions', 1, '.3g')} coll./ep. ({row['seeds']} seeds)"
-        )
-
     if table.empty:
         return pd.DataFrame()
+
+    def cell(row: pd.Series) -> str:
+        return (
+            f"{_with_ci(row, 'success', 100, '.0f')} % · SPL {_with_ci(row, 'spl', 1, '.2f')} · "
+            f"{_with_ci(row, 'collisions', 1, '.3g')} coll./ep. ({row['seeds']} seeds)"
+        )
+
     cells = table.assign(trained_on=table["task"] + " / " + table["variant"], cell=table.apply(cell, axis=1))
     matrix = cells.pivot(index="trained_on", columns="target", values="cell").fillna("")
     return matrix.reset_index().rename_axis(columns=None)
+
+
+def _with_ci(row: pd.Series, metric: str, scale: float, fmt: str) -> str:
+    """``row``'s ``metric`` and its CI, times ``scale``, as "value [low, high]"; "n/a" if NaN."""
+    if np.isnan(row[metric]):
+        return "n/a"
+    value, low, high = (row[f"{metric}{end}"] * scale for end in ("", "_low", "_high"))
+    return f"{value:{fmt}} [{low:{fmt}}, {high:{fmt}}]"

@@ -15,8 +15,9 @@ from conftest import TINY, run_job
 
 import envs
 from analysis.load import load_runs
+from analysis.planner import planner_lookup
 from analysis.report import build_report
-from analysis.transfer import evaluations, per_seed, planner_lookup, transfer_matrix, transfer_table
+from analysis.transfer import evaluations, per_seed, transfer_matrix, transfer_table
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
 from octosweep.environment import env_kwargs
@@ -140,7 +141,7 @@ def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     assert pd.read_parquet(run / "transfer" / "Map" / "episodes.parquet").episode.nunique() == 2
 
 
-def test_transfer_matrix_reads_each_seeds_own_and_zero_shot_episodes(tmp_path, capsys):
+def test_transfer_matrix_reads_each_seeds_own_and_zero_shot_episodes(tmp_path):
     """The report's transfer matrix: a row per training task, a column per target (the run's
     own task from its evaluation, others from transfer/), each cell over the seeds."""
     sweep = tmp_path / "sweep"
