@@ -38,6 +38,9 @@ from envs.query import make_backend
 from envs.world import DIRECTIONS, OctreeWorld
 
 BATCH_SIZES = (1, 64, 1024, 4096)
+# Where observation_type=raycast is timed beside each task's own observation (compiled backend).
+RAYCAST_TASKS = ("octree/WallNear-v0", "octree/WallFar-v0", "octree/Office-v0")
+RAYCAST_BATCH = 1024
 ROUNDS = 3
 
 
@@ -46,8 +49,8 @@ def _best_rate(run_round: Callable[[float], tuple[int, float]], budget_s: float)
     return max(steps / elapsed for steps, elapsed in (run_round(budget_s / ROUNDS) for _ in range(ROUNDS)))
 
 
-def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
-    env = gym.make(task_id, backend=backend)
+def _single_steps_per_s(task_id: str, backend: str, budget_s: float, **kwargs: Any) -> float:
+    env = gym.make(task_id, backend=backend, **kwargs)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (4096, 3)).astype(np.float32)
     env.step(actions[-1])  # warm-up: the first call may compile a kernel
@@ -67,8 +70,8 @@ def _single_steps_per_s(task_id: str, backend: str, budget_s: float) -> float:
     return _best_rate(run_round, budget_s)
 
 
-def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float) -> float:
-    vec = gym.make_vec(task_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float, **kwargs: Any) -> float:
+    vec = gym.make_vec(task_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
     vec.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (8, num_envs, 3)).astype(np.float32)
     vec.step(actions[0])  # warm-up (first call of each kernel shape)
@@ -263,6 +266,16 @@ def main() -> None:
         for backend, num_envs, rate in rows:
             records.append({"task": task_id, "backend": backend, "num_envs": num_envs, "steps_per_s": rate})
             print(f"{task_id:42s} {backend:9s} {num_envs if num_envs else 'single':>8} {rate:12,.0f}", flush=True)
+    raycast = {}
+    for task_id in RAYCAST_TASKS:
+        for num_envs in (0, RAYCAST_BATCH):
+            rate = (
+                _batched_steps_per_s(task_id, num_envs, args.budget, observation_type="raycast")
+                if num_envs
+                else _single_steps_per_s(task_id, "compiled", args.budget, observation_type="raycast")
+            )
+            raycast[(task_id, num_envs)] = rate
+            print(f"{task_id + ' raycast':42s} {'compiled':9s} {num_envs if num_envs else 'single':>8} {rate:12,.0f}")
 
     tree = envs.resolve_map("geb079.bt")
     compiled = make_backend("compiled", tree, [16])
@@ -281,6 +294,10 @@ def main() -> None:
         "compiled_over_octomap_single": ratios,
         "min_compiled_over_octomap_single": min(ratios.values()),
         "empty_randomized_4096_steps_per_s": rate[("octree/EmptyRandomized-v0", "compiled", 4096)],
+        # Steps/s with the 26 rays over steps/s with the task's own voxel observation.
+        "raycast_over_voxels": {
+            f"{task} {'single' if n == 0 else n}": r / rate[(task, "compiled", n)] for (task, n), r in raycast.items()
+        },
     }
     print(
         f"\ncompiled form of geb079.bt at depth 16: {memory['compiled_bytes'] / 2**20:.2f} MiB "
@@ -289,6 +306,8 @@ def main() -> None:
     )
     print(f"compiled / octomap single-env speed: min {summary['min_compiled_over_octomap_single']:.1f}x")
     print(f"EmptyRandomized batched at N=4096: {summary['empty_randomized_4096_steps_per_s']:,.0f} steps/s")
+    for key, ratio in summary["raycast_over_voxels"].items():
+        print(f"raycast / voxel observation, {key}: {ratio:.2f}x the steps/s")
 
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     report = {

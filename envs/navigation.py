@@ -29,7 +29,10 @@ from envs.step import (
     start_episode,
     write_goals,
 )
-from envs.world import OctreeWorld
+from envs.world import DIRECTIONS, OctreeWorld
+
+# The rays of observation_type raycast: the 26 directions of the voxel observation, as unit vectors.
+RAY_DIRECTIONS = DIRECTIONS / np.linalg.norm(DIRECTIONS, axis=1, keepdims=True)
 
 
 class NavigationTask:
@@ -52,6 +55,7 @@ class NavigationTask:
         min_distance: float = 0.0,
         terminate_on_success: bool = True,
         collision: str = "stay",
+        ray_range: float = 4.0,
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -75,6 +79,16 @@ class NavigationTask:
         if not np.isfinite(max_step_size) or max_step_size <= 0:
             raise ValueError(f"max_step_size must be a positive number, got {max_step_size!r}")
         self.max_step_size = float(max_step_size)
+        if not isinstance(ray_range, (int, float, np.number)) or not np.isfinite(ray_range) or ray_range <= 0:
+            raise ValueError(f"ray_range must be a positive number (steps), got {ray_range!r}")
+        self.ray_range = float(ray_range)
+        # What the observation reads: the rays' vectors (raycast) or the voxel offsets.
+        if self.observation_type == "raycast":
+            self.probes = np.ascontiguousarray(RAY_DIRECTIONS * (self.ray_range * self.max_step_size))
+            self.probe_layer = np.zeros(len(self.probes), dtype=np.int64)
+        else:
+            self.probes, self.probe_layer = self.world.offsets, self.world.offset_layer
+        self.observation_size = len(self.probes)
         auto = [r is not None and isinstance(r, str) and r == "auto" for r in (start_range, goal_range)]
         if any(auto) and not all(auto):
             raise ValueError("start_range and goal_range must both be 'auto' or both be explicit")
@@ -94,7 +108,8 @@ class NavigationTask:
         else:
             achieved = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
             desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
-        observation = gym.spaces.Box(0.0, 1.0, (self.world.observation_size,), dtype=np.float32)
+        top = self.ray_range if self.observation_type == "raycast" else 1.0
+        observation = gym.spaces.Box(0.0, top, (self.observation_size,), dtype=np.float32)
         spaces = gym.spaces.Dict(observation=observation, achieved_goal=achieved, desired_goal=desired)
         return spaces, gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
 
@@ -111,8 +126,9 @@ class NavigationTask:
             self.reward_type == "dense",
             names(GoalFrame).index(self.goal_frame),
             self.end_on_collision,
-            self.observation_type == "discrete",
+            names(ObservationType).index(self.observation_type),
             world.bounds,
+            self.ray_range,
         )
         if not self._compiled:
             self._consts, self._codes = pack_constants(
@@ -134,12 +150,13 @@ class NavigationTask:
         self._map_args = (
             self._consts,
             self._codes,
-            world.offsets,
-            world.offset_layer,
+            self.probes,
+            self.probe_layer,
             backend.table,
             backend.coarse_val,
             backend.coarse_brick,
             backend.bricks,
+            np.empty((backend.ray_bound(self.probes) if self.observation_type == "raycast" else 1, 4)),  # rays' walks
         )
         self._scratch = np.empty((11, 3))  # the step kernel's work space (it allocates nothing)
 
@@ -158,7 +175,7 @@ class NavigationTask:
 
     def _outputs(self, n: int, squeeze: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh observation arrays (users keep what a step returns), without the batch axis if ``squeeze``."""
-        m = self.world.observation_size
+        m = self.observation_size
         goal_shape = 3 if squeeze else (n, 3)
         return (
             np.empty(m if squeeze else (n, m), dtype=np.float32),
@@ -186,8 +203,11 @@ class NavigationTask:
         return out
 
     def _octomap_observation(self, state: np.ndarray, indices: np.ndarray, observation: np.ndarray) -> None:
-        rows = observation.reshape(state.shape[1], self.world.observation_size)
-        rows[indices] = self.world.observe(state[POS, indices], self.observation_type)
+        rows = observation.reshape(state.shape[1], self.observation_size)
+        if self.observation_type == "raycast":
+            rows[indices] = self.world.ray_fractions(state[POS, indices], self.probes) * self.ray_range
+        else:
+            rows[indices] = self.world.observe(state[POS, indices], self.observation_type)
 
     def step(
         self,

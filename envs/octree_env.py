@@ -40,6 +40,7 @@ class OctreeEnv(gym.Env):
         min_distance: float = 0.0,
         terminate_on_success: bool = True,
         collision: str = "stay",
+        ray_range: float = 4.0,
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -57,6 +58,7 @@ class OctreeEnv(gym.Env):
             min_distance,
             terminate_on_success,
             collision,
+            ray_range,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space

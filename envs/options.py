@@ -15,8 +15,11 @@ class RewardType(str, Enum):
 
 
 class ObservationType(str, Enum):
+    """In this order: their codes in envs.step (CONTINUOUS, DISCRETE, RAYCAST = 0, 1, 2)."""
+
     continuous = "continuous"
     discrete = "discrete"
+    raycast = "raycast"
 
 
 class GoalFrame(str, Enum):

@@ -19,7 +19,19 @@ import numpy as np
 import octomap
 
 from envs.options import BackendName, choice
-from envs.raycast import coord_to_key, dda_cell, dda_next, dda_start, jit, jit_inline, jit_noalloc, segments_cells
+from envs.raycast import (
+    coord_to_key,
+    dda_cell,
+    dda_next,
+    dda_start,
+    jit,
+    jit_inline,
+    jit_noalloc,
+    ray_cell_bound,
+    ray_cells,
+    rays_cells,
+    segments_cells,
+)
 
 
 class TreeInfo:
@@ -58,6 +70,16 @@ class Backend:
         """(n,) bool: does segment i touch a voxel at ``depths[0]`` that is occupied or unknown."""
         raise NotImplementedError
 
+    def ray_fractions(self, origins: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+        """(n, m) float64: the fraction t of ray ``origins[i] + t * vectors[j]`` (t in [0, 1])
+        before it enters a voxel at ``depths[0]`` that is occupied or unknown (1: none)."""
+        raise NotImplementedError
+
+    def ray_bound(self, vectors: np.ndarray) -> int:
+        """Rows of work space that ``ray_cells`` needs for the longest of ``vectors``."""
+        voxel = self.info.resolution * 2 ** (self.info.tree_depth - self.depths[0])
+        return ray_cell_bound(float(np.linalg.norm(vectors, axis=1).max(initial=0.0)), voxel)
+
     @property
     def nbytes(self) -> int:
         """Memory the backend holds beyond the tree itself."""
@@ -90,6 +112,15 @@ class OctomapBackend(Backend):
         cells, counts = segments_cells(starts, ends, info.inv_res, info.max_val, info.tree_depth - depth)
         return _any_not_free(self.logodds(info.cell_centres(cells, depth), depth), counts, info.occ_thres_log)
 
+    def ray_fractions(self, origins: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+        info, depth = self.info, self.depths[0]
+        origins, vectors = np.ascontiguousarray(origins, dtype=np.float64), np.ascontiguousarray(vectors, np.float64)
+        rows, counts = rays_cells(
+            origins, vectors, info.inv_res, info.max_val, info.tree_depth - depth, self.ray_bound(vectors)
+        )
+        centres = info.cell_centres(rows[:, :3].astype(np.int64), depth)
+        return _first_not_free(self.logodds(centres, depth), rows[:, 3], counts, info.occ_thres_log)
+
 
 @jit
 def _any_not_free(values: np.ndarray, counts: np.ndarray, occ_thres: float) -> np.ndarray:
@@ -102,6 +133,24 @@ def _any_not_free(values: np.ndarray, counts: np.ndarray, occ_thres: float) -> n
         for j in range(first, first + counts[i]):
             out[i] |= not values[j] < occ_thres  # NaN compares False: unknown is not free
         first += counts[i]
+    return out
+
+
+@jit
+def _first_not_free(values: np.ndarray, entries: np.ndarray, counts: np.ndarray, occ_thres: float) -> np.ndarray:
+    """Per ray, the entry t (``entries``) of the first of its ``counts`` cells whose log-odds
+    (one ray after another in ``values``) is occupied or unknown; 1 if none, 0 if it has no cells."""
+    out = np.ones(counts.shape)
+    first = 0
+    for i in range(counts.shape[0]):
+        for j in range(counts.shape[1]):
+            if counts[i, j] == 0:  # its origin lies outside the keys
+                out[i, j] = 0.0
+            for k in range(first, first + counts[i, j]):
+                if not values[k] < occ_thres:
+                    out[i, j] = entries[k]
+                    break
+            first += counts[i, j]
     return out
 
 
@@ -305,6 +354,61 @@ def segment_blocked(
                     return True
         mask = dda_next(scratch)
     return False
+
+
+@jit_inline
+def ray_free_fraction(
+    origin: np.ndarray,
+    vector: np.ndarray,
+    inv_res: float,
+    max_val: int,
+    tshift: int,
+    occ_thres: float,
+    table: np.ndarray,
+    coarse_val: np.ndarray,
+    coarse_brick: np.ndarray,
+    bricks: np.ndarray,
+    cells: np.ndarray,
+) -> float:
+    """Compiled backend: ``Backend.ray_fractions`` of one ray (``cells``: ``ray_cells``'s work space)."""
+    count = ray_cells(origin, vector, inv_res, max_val, tshift, cells)
+    if count == 0:
+        return 0.0
+    for k in range(count):
+        if _cell_blocked(
+            int(cells[k, 0]),
+            int(cells[k, 1]),
+            int(cells[k, 2]),
+            tshift,
+            occ_thres,
+            table,
+            coarse_val,
+            coarse_brick,
+            bricks,
+        ):
+            return cells[k, 3]
+    return 1.0
+
+
+@jit_noalloc
+def _rays_kernel(
+    origins, vectors, inv_res, max_val, tshift, occ_thres, table, coarse_val, coarse_brick, bricks, cells, out
+):
+    for i in range(origins.shape[0]):
+        for j in range(vectors.shape[0]):
+            out[i, j] = ray_free_fraction(
+                origins[i],
+                vectors[j],
+                inv_res,
+                max_val,
+                tshift,
+                occ_thres,
+                table,
+                coarse_val,
+                coarse_brick,
+                bricks,
+                cells,
+            )
 
 
 @jit_noalloc
@@ -589,6 +693,17 @@ class CompiledBackend(Backend):
             *self._arrays(),
             np.empty((5, 3)),
             out,
+        )
+        return out
+
+    def ray_fractions(self, origins: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+        info = self.info
+        origins, vectors = np.ascontiguousarray(origins, dtype=np.float64), np.ascontiguousarray(vectors, np.float64)
+        out = np.empty((len(origins), len(vectors)))
+        cells = np.empty((self.ray_bound(vectors), 4))
+        tshift = info.tree_depth - self.depths[0]
+        _rays_kernel(
+            origins, vectors, info.inv_res, info.max_val, tshift, info.occ_thres_log, *self._arrays(), cells, out
         )
         return out
 

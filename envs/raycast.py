@@ -168,3 +168,104 @@ def segments_cells(
         counts[i] = these.shape[0]
         n += these.shape[0]
     return cells[:n], counts
+
+
+def ray_cell_bound(length: float, voxel_size: float) -> int:
+    """How many cells ``ray_cells`` may list for a ray of ``length`` through voxels of ``voxel_size``."""
+    return 3 * (int(np.ceil(length / voxel_size)) + 1) + 1
+
+
+@jit_inline
+def ray_cells(origin: np.ndarray, vector: np.ndarray, inv_res: float, max_val: int, shift: int, out: np.ndarray) -> int:
+    """The cells (keys at the coarser depth) that the ray from ``origin`` to ``origin + vector``
+    enters, in order from ``origin``'s, each with the fraction t of ``vector`` at which it enters:
+    ``out[k] = (kx, ky, kz, t)`` (``out``: (m, 4) float64, m at least ``ray_cell_bound``).
+
+    Unlike ``dda_start``, the walk runs from the origin, so that the first cell that stops
+    the ray is the nearest one; where it meets an edge or a corner it crosses one face at a
+    time (x, then y, then z), entering one of the cells around it at the same t. A cell
+    outside the key range is listed (with a key of -1 or past the range: no node is there)
+    and ends the list. Returns how many cells were listed, 0 if the origin lies outside the
+    key range.
+    """
+    scale = 1.0 / (1 << shift)
+    end = (2 * max_val) >> shift  # the first cell past the key range, per axis
+    for axis in range(3):
+        key = coord_to_key(origin[axis], inv_res, max_val)
+        if key < 0:
+            return 0
+        cell = key >> shift
+        out[0, axis] = cell
+        g = (origin[axis] * inv_res + max_val) * scale  # position in cell units
+        dg = vector[axis] * inv_res * scale
+        # Per axis in out's last row, reused as work space: the t of the next face, then its spacing.
+        if dg > 0.0:
+            out[1, axis], out[2, axis] = max((cell + 1 - g) / dg, 0.0), 1.0 / dg
+        elif dg < 0.0:
+            out[1, axis], out[2, axis] = max((cell - g) / dg, 0.0), -1.0 / dg
+        else:
+            out[1, axis], out[2, axis] = np.inf, np.inf
+    out[0, 3] = 0.0
+    # The walk's state lives in scalars: out's rows 1 and 2 are overwritten as cells are listed.
+    cx, cy, cz = out[0, 0], out[0, 1], out[0, 2]
+    tx, ty, tz = out[1, 0], out[1, 1], out[1, 2]
+    dx, dy, dz = out[2, 0], out[2, 1], out[2, 2]
+    sx = 1.0 if vector[0] > 0.0 else -1.0
+    sy = 1.0 if vector[1] > 0.0 else -1.0
+    sz = 1.0 if vector[2] > 0.0 else -1.0
+    count = 1
+    while True:
+        if tx <= ty and tx <= tz:
+            t, cx, tx, cell = tx, cx + sx, tx + dx, cx + sx
+        elif ty <= tz:
+            t, cy, ty, cell = ty, cy + sy, ty + dy, cy + sy
+        else:
+            t, cz, tz, cell = tz, cz + sz, tz + dz, cz + sz
+        if t >= 1.0:
+            return count
+        out[count, 0], out[count, 1], out[count, 2], out[count, 3] = cx, cy, cz, t
+        count += 1
+        if cell < 0 or cell >= end:
+            return count
+
+
+@jit_inline
+def box_exit(origin: np.ndarray, vector: np.ndarray, bounds: np.ndarray) -> float:
+    """The fraction t in [0, 1] of ``vector`` at which the ray from ``origin`` leaves the box
+    ``bounds`` ((2, 3) min/max; 1 if it stays inside, 0 if ``origin`` is outside)."""
+    t = 1.0
+    for axis in range(3):
+        if not bounds[0, axis] <= origin[axis] <= bounds[1, axis]:
+            return 0.0
+        if vector[axis] > 0.0:
+            t = min(t, (bounds[1, axis] - origin[axis]) / vector[axis])
+        elif vector[axis] < 0.0:
+            t = min(t, (bounds[0, axis] - origin[axis]) / vector[axis])
+    return t
+
+
+@jit
+def rays_cells(
+    origins: np.ndarray, vectors: np.ndarray, inv_res: float, max_val: int, shift: int, bound: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``ray_cells`` of every ray (origin i, vector j) in one call: their (kx, ky, kz, t) rows one
+    after another ((k, 4) float64), and how many each has ((n, m) int64)."""
+    n, m = origins.shape[0], vectors.shape[0]
+    rows = np.empty((n * m * bound, 4))
+    counts = np.zeros((n, m), dtype=np.int64)
+    at = 0
+    for i in range(n):
+        for j in range(m):
+            counts[i, j] = ray_cells(origins[i], vectors[j], inv_res, max_val, shift, rows[at:])
+            at += counts[i, j]
+    return rows[:at], counts
+
+
+@jit
+def rays_exit(origins: np.ndarray, vectors: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """``box_exit`` of every ray (origin i, vector j): (n, m) float64."""
+    out = np.empty((origins.shape[0], vectors.shape[0]))
+    for i in range(origins.shape[0]):
+        for j in range(vectors.shape[0]):
+            out[i, j] = box_exit(origins[i], vectors[j], bounds)
+    return out

@@ -25,8 +25,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from envs.query import point_lookup, segment_blocked
-from envs.raycast import jit, jit_inline, jit_noalloc
+from envs.query import point_lookup, ray_free_fraction, segment_blocked
+from envs.raycast import box_exit, jit, jit_inline, jit_noalloc
 
 POS, GOAL, FROZEN, STEP = 0, 1, 2, 3
 REWARD, DISTANCE = 0, 1
@@ -35,6 +35,8 @@ TERMINATED, SUCCESS, COLLISION = 0, 1, 2
 THESIS, RELATIVE, ABSOLUTE = 0, 1, 2
 # Collision modes as kernel codes, in envs.options.CollisionMode's order.
 STAY, ADVANCE, SLIDE = 0, 1, 2
+# Observation types as kernel codes, in envs.options.ObservationType's order.
+CONTINUOUS, DISCRETE, RAYCAST = 0, 1, 2
 # A blocked move that advances ends within 2**-BISECTIONS of its length before what it hit.
 BISECTIONS = 10
 
@@ -261,8 +263,8 @@ def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
 
 # A task's constants travel as two small arrays: numba's dispatch costs ~50 ns per
 # argument, as much as the whole step of one agent, so a step call takes few of them.
-_STEP_SIZE, _THRESHOLD, _INV_RES, _OCC_THRES, _BOUNDS = 0, 1, 2, 3, 4  # float64 consts[4:10] = bounds
-_DENSE, _FRAME, _END_ON_COLLISION, _DISCRETE, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS, _COLLISION = range(8)  # int64
+_STEP_SIZE, _THRESHOLD, _INV_RES, _OCC_THRES, _BOUNDS, _RAY_RANGE = 0, 1, 2, 3, 4, 10  # float64 consts[4:10] = bounds
+_DENSE, _FRAME, _END_ON_COLLISION, _OBSERVATION, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS, _COLLISION = range(8)  # int64
 
 
 def pack_constants(
@@ -271,8 +273,9 @@ def pack_constants(
     dense: bool,
     frame: int,
     end_on_collision: bool,
-    discrete: bool,
+    observation: int,
     bounds: np.ndarray,
+    ray_range: float = 1.0,
     inv_res: float = 0.0,
     max_val: int = 0,
     tshift: int = 0,
@@ -282,11 +285,14 @@ def pack_constants(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(consts, codes) for the kernels below; the map's key constants matter to the compiled backend only.
     ``end_on_success`` False: success does not terminate the episode (``terminate_on_success``).
+    ``observation``: CONTINUOUS, DISCRETE or RAYCAST, whose rays are ``ray_range`` steps long.
     ``collision``: what a blocked move does (STAY, ADVANCE or SLIDE)."""
     # occ_thres is a float32; as a float64 it compares with float32 log-odds exactly as before.
-    consts = np.array([step_size, threshold, inv_res, occ_thres, *np.asarray(bounds, dtype=np.float64).ravel()])
+    consts = np.array(
+        [step_size, threshold, inv_res, occ_thres, *np.asarray(bounds, dtype=np.float64).ravel(), ray_range]
+    )
     codes = np.array(
-        [dense, frame, end_on_collision, discrete, max_val, tshift, end_on_success, collision], dtype=np.int64
+        [dense, frame, end_on_collision, observation, max_val, tshift, end_on_success, collision], dtype=np.int64
     )
     return consts, codes
 
@@ -318,10 +324,32 @@ def _observe_compiled(
     coarse_val: np.ndarray,
     coarse_brick: np.ndarray,
     bricks: np.ndarray,
+    cells: np.ndarray,
     observation: np.ndarray,
 ) -> None:
-    """Agent i's observation row, read from the compiled backend."""
-    inv_res, occ_thres, max_val, discrete = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL], codes[_DISCRETE] != 0
+    """Agent i's observation row, read from the compiled backend (``offsets``: the rays'
+    vectors with observation type RAYCAST; ``cells``: their walk's work space)."""
+    inv_res, occ_thres, max_val = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL]
+    if codes[_OBSERVATION] == RAYCAST:
+        bounds = consts[_BOUNDS : _BOUNDS + 6].reshape((2, 3))
+        for j in range(offsets.shape[0]):
+            fraction = ray_free_fraction(
+                state[POS, i],
+                offsets[j],
+                inv_res,
+                max_val,
+                codes[_TSHIFT],
+                occ_thres,
+                table,
+                coarse_val,
+                coarse_brick,
+                bricks,
+                cells,
+            )
+            # Steps of free space along ray j: OctreeWorld.ray_fractions times the range, as on the octomap backend.
+            observation[i, j] = min(fraction, box_exit(state[POS, i], offsets[j], bounds)) * consts[_RAY_RANGE]
+        return
+    discrete = codes[_OBSERVATION] == DISCRETE
     for j in range(offsets.shape[0]):
         logodds = point_lookup(
             state[POS, i, 0] + offsets[j, 0],
@@ -351,6 +379,7 @@ def compiled_step(
     coarse_val,
     coarse_brick,
     bricks,
+    cells,
     observation,
     achieved,
     desired,
@@ -401,7 +430,18 @@ def compiled_step(
             flags,
         )
         _observe_compiled(
-            i, state, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick, bricks, observation
+            i,
+            state,
+            consts,
+            codes,
+            offsets,
+            layer_of_offset,
+            table,
+            coarse_val,
+            coarse_brick,
+            bricks,
+            cells,
+            observation,
         )
     return True
 
@@ -418,6 +458,7 @@ def compiled_observe(
     coarse_val,
     coarse_brick,
     bricks,
+    cells,
     observation,
     achieved,
     desired,
@@ -430,7 +471,18 @@ def compiled_observe(
     for i in indices:
         _write_goals(i, state, frame, step_size, achieved, desired)
         _observe_compiled(
-            i, state, consts, codes, offsets, layer_of_offset, table, coarse_val, coarse_brick, bricks, observation
+            i,
+            state,
+            consts,
+            codes,
+            offsets,
+            layer_of_offset,
+            table,
+            coarse_val,
+            coarse_brick,
+            bricks,
+            cells,
+            observation,
         )
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import octomap
 
 from envs.query import make_backend
+from envs.raycast import rays_exit
 from envs.step import observation_values
 
 # cell_centres lists voxels one by one; envs.freespace answers whole-map questions without that.
@@ -51,14 +52,17 @@ class OctreeWorld:
         self.offset_layer = np.repeat(np.arange(self.visual_range, dtype=np.int64), len(DIRECTIONS))
         self.backend = make_backend(backend, tree, [self.depth - i for i in range(max(self.visual_range, 1))])
 
-    @property
-    def observation_size(self) -> int:
-        return len(self.offsets)
-
     def observe(self, positions: np.ndarray, observation_type: str) -> np.ndarray:
         """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node."""
         logodds = self.backend.sample(positions, self.offsets, self.offset_layer)
         return observation_values(logodds, observation_type == "discrete", self.occupancy_threshold_log)
+
+    def ray_fractions(self, positions: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+        """(n, m) float64: the fraction t in [0, 1] of ray ``positions[i] + t * vectors[j]`` that
+        lies in free, known voxels of the query depth and inside the map's bounds."""
+        positions = np.ascontiguousarray(np.atleast_2d(positions), dtype=np.float64)
+        vectors = np.ascontiguousarray(vectors, dtype=np.float64)
+        return np.minimum(self.backend.ray_fractions(positions, vectors), rays_exit(positions, vectors, self.bounds))
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """(n,) bool: inside the map's metric bounds."""

@@ -259,6 +259,8 @@ class Config:
     epochs: int = 10
     reward_type: RewardType = RewardType.sparse
     observation_type: ObservationType = ObservationType.continuous
+    # observation_type=raycast: how far the rays reach, in steps (docs/environments.md, Raycast).
+    ray_range: float = 4.0
     goal_frame: GoalFrame = GoalFrame.absolute
     # What a blocked move does (docs/environments.md, Collisions); stay is the thesis's.
     collision: CollisionMode = CollisionMode.stay

@@ -169,6 +169,8 @@ def test_compute_reward_is_batched():
         (dict(backend="gpu"), "backend"),
         (dict(collision="bounce"), "collision"),
         (dict(max_step_size=-1.0), "max_step_size"),
+        (dict(observation_type="raycast", ray_range=0.0), "ray_range"),
+        (dict(observation_type="raycast", ray_range="far"), "ray_range"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),
         (dict(goal_range=[7.5, 0]), "goal_range"),
         (dict(start_range=[-50.0, 0, 0]), "start_range"),

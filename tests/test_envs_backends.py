@@ -94,6 +94,39 @@ def test_observations_and_collisions_match(spec, depth, visual_range):
     )
 
 
+def _marched_fractions(world, origins, vectors, samples):
+    """Brute force: per ray, the first of ``samples`` evenly spaced fractions whose point
+    OctoMap's own search finds occupied or unknown, or outside the map's bounds (1 if none)."""
+    t = np.linspace(0.0, 1.0, samples)
+    points = origins[:, None, None] + t[None, None, :, None] * vectors[None, :, None]
+    logodds, _ = _reference(world.tree, points.reshape(-1, 3), world.depth)
+    blocked = ~(logodds < world.occupancy_threshold_log) | ~world.inside(points.reshape(-1, 3))
+    blocked = blocked.reshape(points.shape[:3])
+    first = np.where(blocked.any(axis=2), blocked.argmax(axis=2), samples)
+    return np.append(t, 1.0)[first], t[1]
+
+
+@pytest.mark.parametrize("spec, depth", [(ROOM, 16), ("geb079.bt", 14)])
+def test_raycast_distances_match_a_brute_force_march(spec, depth):
+    """Each ray stops where a march of OctoMap's search along it meets the first occupied or
+    unknown voxel or the map's edge, to within the march's spacing; both backends agree exactly."""
+    from envs.navigation import RAY_DIRECTIONS
+
+    tree = envs.resolve_map(spec)
+    worlds = [OctreeWorld(tree, depth, 1, b) for b in ("compiled", "octomap")]
+    rng = np.random.default_rng(6)
+    low, high = worlds[0].bounds
+    candidates = rng.uniform(low, high, (400, 3))
+    origins = candidates[worlds[0].is_free(candidates)][:30]
+    vectors = RAY_DIRECTIONS * 6.0 * worlds[0].voxel_size
+    got = worlds[1].ray_fractions(origins, vectors)
+    np.testing.assert_array_equal(worlds[0].ray_fractions(origins, vectors), got)
+    marched, spacing = _marched_fractions(worlds[1], origins, vectors, 600)
+    # The ray enters the blocking voxel at got, so the march's first blocked sample lies within one spacing after it.
+    assert np.all((got <= marched + 1e-9) & (marched <= got + spacing + 1e-9))
+    assert (got == 1.0).any() and (got < 1.0).any() and len(origins) == 30  # free rays and stopped ones both occur
+
+
 def test_compiled_memory_is_bounded_on_geb079():
     tree = envs.resolve_map("geb079.bt")
     backend = make_backend("compiled", tree, [16])
@@ -103,23 +136,23 @@ def test_compiled_memory_is_bounded_on_geb079():
 
 
 @pytest.mark.parametrize(
-    "task_id, goal_frame, collision",
+    "task_id, goal_frame, collision, observation_type",
     [
-        ("octree/WallNear-v0", "thesis", "stay"),
-        ("octree/RandomDirectionDenseDiscrete-v0", "relative", "stay"),
-        ("octree/Office-v0", "absolute", "stay"),
-        ("octree/WallNear-v0", "relative", "advance"),
-        ("octree/Office-v0", "absolute", "slide"),
+        ("octree/WallNear-v0", "thesis", "stay", "continuous"),
+        ("octree/RandomDirectionDenseDiscrete-v0", "relative", "stay", "discrete"),
+        ("octree/Office-v0", "absolute", "stay", "continuous"),
+        ("octree/WallNear-v0", "relative", "advance", "raycast"),
+        ("octree/Office-v0", "absolute", "slide", "raycast"),
     ],
 )
-def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision):
+def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision, observation_type):
     """The compiled backend's one-kernel step gives exactly the octomap backend's results."""
     import gymnasium as gym
 
     runs = []
     for backend in ("compiled", "octomap"):
         # Blocked moves that go on (advance, slide) need episodes that collisions do not end.
-        kwargs = dict(end_on_collision=collision == "stay", collision=collision)
+        kwargs = dict(end_on_collision=collision == "stay", collision=collision, observation_type=observation_type)
         env = gym.make(task_id, backend=backend, goal_frame=goal_frame, **kwargs)
         rng = np.random.default_rng(4)
         obs, _ = env.reset(seed=9)

@@ -141,6 +141,24 @@ def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     assert pd.read_parquet(run / "transfer" / "Map" / "episodes.parquet").episode.nunique() == 2
 
 
+def test_a_raycast_policy_flies_a_map_its_voxel_twin_cannot(tmp_path):
+    """With ``observation_type=raycast`` every map gives 26 rays: a room's policy flies Office
+    (whose voxel observation has 130 values, test_a_bad_target_is_one_line), with the run's
+    own ray range, as Office's single envs with those rays would."""
+    run = tmp_path / "run"
+    settings = ("observation_type=raycast", "ray_range=3", "goal_frame=relative")
+    run_job(run, *TINY, "task=empty_randomized", *settings, "epochs=1", "evaluate=false")
+    assert main([f"run_dir={run}", "task=office", "task.max_episode_steps=6", "episodes=2"]) == 0
+    out = run / "transfer" / "Office"
+    assert json.loads((out / "evaluation.json").read_text())["env_kwargs"]["ray_range"] == 3
+    trainer = Trainer.from_run_dir(RunDir(run))
+    target = trainer.cfg.copy()
+    target.task = compose("task=office", "task.max_episode_steps=6").task
+    expected = single_env_episodes(trainer.agent, target, 2, seed=trainer.cfg.seed)
+    trainer.close()
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet"), expected)
+
+
 def test_transfer_matrix_reads_each_seeds_own_and_zero_shot_episodes(tmp_path):
     """The report's transfer matrix: a row per training task, a column per target (the run's
     own task from its evaluation, others from transfer/), each cell over the seeds."""
