@@ -88,6 +88,25 @@ def _batched_steps_per_s(task_id: str, num_envs: int, budget_s: float, **kwargs:
     return _best_rate(run_round, budget_s)
 
 
+def _building_costs(budget_s: float, seeds: int = 16) -> dict[str, float]:
+    """What training on generated buildings pays for its maps: CPU seconds to generate
+    ``seeds`` buildings side by side, to make a batched env on them (compiled backend, free
+    space), and steps/s of that env with rays and episodes drawn over every building."""
+    from envs.generated import _cached_building
+
+    _cached_building.cache_clear()
+    spec = {"type": "building", "seed": list(range(seeds))}
+    start = time.process_time()
+    envs.resolve_map(spec)
+    built = time.process_time() - start
+    kwargs = dict(map=spec, components="all", min_distance=3.0, observation_type="raycast", goal_frame="relative")
+    start = time.process_time()
+    gym.make_vec("octree/Map-v0", num_envs=1, vectorization_mode="vector_entry_point", **kwargs).close()
+    made = time.process_time() - start
+    rate = _batched_steps_per_s("octree/Map-v0", RAYCAST_BATCH, budget_s, **kwargs)
+    return {"buildings": seeds, "build_cpu_s": built, "make_env_cpu_s": made, "raycast_steps_per_s": rate}
+
+
 def scanned_room_tree(resolution: float = 0.1) -> Any:
     """A point-cloud map: the walls of a 4 x 3 x 2.4 m room and a pillar, scanned from one origin
     (free where the rays passed, occupied where they ended, unknown behind the pillar)."""
@@ -277,6 +296,13 @@ def main() -> None:
             raycast[(task_id, num_envs)] = rate
             print(f"{task_id + ' raycast':42s} {'compiled':9s} {num_envs if num_envs else 'single':>8} {rate:12,.0f}")
 
+    buildings = _building_costs(args.budget)
+    print(
+        f"{buildings['buildings']} generated buildings: {buildings['build_cpu_s']:.2f} CPU s to build, "
+        f"{buildings['make_env_cpu_s']:.2f} to make an env on them, {buildings['raycast_steps_per_s']:,.0f} "
+        f"steps/s at N={RAYCAST_BATCH} with rays"
+    )
+
     tree = envs.resolve_map("geb079.bt")
     compiled = make_backend("compiled", tree, [16])
     memory = {
@@ -313,6 +339,7 @@ def main() -> None:
     report = {
         "records": records,
         "memory": memory,
+        "buildings": buildings,
         "summary": summary,
         "budget_s": args.budget,
         "machine": {

@@ -19,6 +19,8 @@ A map is described by plain data so that Hydra configs can store it:
   per cloud; left out, or null for a cloud, takes the file's own: a PCD's VIEWPOINT, a scan
   graph's poses; else (0, 0, 0)). ``resolution`` defaults to 0.1 m;
 * a point-cloud file's path alone, as ``{"clouds": [path]}``.
+* ``{"type": "building", "seed": s, ...}``: a generated building, rooms joined by doorways
+  and cluttered with boxes and pillars (``envs.generated.make_building`` has the keys).
 
 An ``octomap.OcTree`` is accepted as is. Built trees are cached per description within
 a process, so creating many environments on one map is cheap; the trees are never
@@ -37,6 +39,7 @@ import numpy as np
 import octomap
 
 from envs import cloud_cache
+from envs.generated import BUILDING_KEYS, make_building
 from envs.pointcloud import CLOUD_SUFFIXES, check_cloud_file, is_cloud_file, read_scans
 
 DATA_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
@@ -365,4 +368,11 @@ def resolve_map(spec: MapSpec) -> octomap.OcTree:
         )
     if kind == "points":
         return _cached_points(spec)
-    raise ValueError(f"map: unknown map type {kind!r} (use 'room' or 'points', give clouds, or give a file path)")
+    if kind == "building":
+        unknown = set(spec) - {"type", *BUILDING_KEYS}
+        if unknown or "seed" not in spec:
+            raise ValueError(f"map: a building needs a seed and takes {list(BUILDING_KEYS)}, got {sorted(spec)}")
+        return make_building(**{key: value for key, value in spec.items() if key != "type"})
+    raise ValueError(
+        f"map: unknown map type {kind!r} (use 'room', 'building' or 'points', give clouds, or give a file path)"
+    )

@@ -56,6 +56,7 @@ class NavigationTask:
         terminate_on_success: bool = True,
         collision: str = "stay",
         ray_range: float = 4.0,
+        components: str = "largest",
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -93,7 +94,7 @@ class NavigationTask:
         if any(auto) and not all(auto):
             raise ValueError("start_range and goal_range must both be 'auto' or both be explicit")
         self.sampler = (
-            FreeSpaceSampler(self.world, min_distance)
+            FreeSpaceSampler(self.world, min_distance, components)
             if all(auto)
             else RangeSampler(self.world, start_range, goal_range)
         )

@@ -41,6 +41,7 @@ class OctreeEnv(gym.Env):
         terminate_on_success: bool = True,
         collision: str = "stay",
         ray_range: float = 4.0,
+        components: str = "largest",
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -59,6 +60,7 @@ class OctreeEnv(gym.Env):
             terminate_on_success,
             collision,
             ray_range,
+            components,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space

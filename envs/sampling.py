@@ -122,60 +122,92 @@ class _Boxes:
         return _Boxes(self.space, lo, hi, (first, last))
 
 
-class FreeSpaceSampler:
-    """Start and goal at voxel centres of the largest free component, ``min_distance`` apart.
+# Where "auto" ranges draw episodes: the map's largest free component, or every component
+# (each episode in one: a map of several buildings with unknown space between them).
+COMPONENTS = ("largest", "all")
 
-    The start is uniform over the component's voxels, the goal uniform over those at least
-    ``min_distance`` from it (a start with none is drawn again), every number from the
-    ``rng`` given, so a seed gives the same pairs. The component comes from the tree's free
-    nodes (``envs.freespace``), computed once per map and depth and shared by every env.
+
+class _Component:
+    """One free component's voxels and the corners of their bounding box (centres of the extreme voxels)."""
+
+    def __init__(self, voxels: _Boxes) -> None:
+        self.voxels = voxels
+        self.corners = np.array([voxels.first.min(axis=0), voxels.last.max(axis=0)])
+        self.extent = float(np.linalg.norm(self.corners[1] - self.corners[0]))
+
+
+def _component_boxes(labels: np.ndarray) -> list[np.ndarray]:
+    """The indices of the free boxes of each component, in label order."""
+    order = np.argsort(labels, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(labels[order])) + 1) if len(labels) else [order]
+
+
+class FreeSpaceSampler:
+    """Start and goal at voxel centres of one free component, ``min_distance`` apart.
+
+    ``components="largest"``: the start is uniform over the largest component's voxels.
+    ``"all"``: uniform over the voxels of every component that is at least ``min_distance``
+    across, and the goal lies in the start's component. The goal is uniform over the
+    component's voxels at least ``min_distance`` from the start (a start with none is drawn
+    again), every number from the ``rng`` given, so a seed gives the same pairs. The components
+    come from the tree's free nodes (``envs.freespace``), computed once per map and depth and
+    shared by every env.
     """
 
-    def __init__(self, world: OctreeWorld, min_distance: float = 0.0) -> None:
+    def __init__(self, world: OctreeWorld, min_distance: float = 0.0, components: str = "largest") -> None:
         if not np.isfinite(min_distance) or min_distance < 0:
             raise ValueError(f"min_distance must be >= 0, got {min_distance!r}")
+        if components not in COMPONENTS:
+            raise ValueError(f"components must be one of {COMPONENTS}, got {components!r}")
         space = free_space(world.tree, world.depth)
-        boxes = space.largest
-        if len(boxes) == 0:
+        groups = [space.largest] if components == "largest" else _component_boxes(space.labels)
+        if len(groups[0]) == 0:
             raise ValueError(
                 f"map has no free, known space at depth {world.depth} to draw 'auto' start and goal "
                 "from: pass explicit start_range and goal_range"
             )
-        self.voxels = _Boxes(space, space.lo[boxes], space.hi[boxes])
         self.min_distance = float(min_distance)
-        self._corners = np.array([self.voxels.first.min(axis=0), self.voxels.last.max(axis=0)])
-        extent = np.linalg.norm(self._corners[1] - self._corners[0])
-        if extent < self.min_distance:
+        found = [_Component(_Boxes(space, space.lo[boxes], space.hi[boxes])) for boxes in groups]
+        self.components = [c for c in found if c.extent >= self.min_distance]
+        if not self.components:
             raise ValueError(
-                f"min_distance {min_distance} exceeds the extent of the largest free component "
-                f"({extent:.2f} m at depth {world.depth}): lower min_distance"
+                f"min_distance {min_distance} exceeds the extent of the {components} free component"
+                f"{'' if components == 'largest' else 's'} (at most {max(c.extent for c in found):.2f} m at depth "
+                f"{world.depth}): lower min_distance"
             )
+        self._ends = np.cumsum([c.voxels.ends[-1] for c in self.components])
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         for _ in range(MAX_STARTS):
-            start = self.voxels.draw(rng)
+            # One component: no draw for it, so that "largest" draws as it always has.
+            pick = (
+                0 if len(self.components) == 1 else np.searchsorted(self._ends, rng.integers(self._ends[-1]), "right")
+            )
+            component = self.components[pick]
+            start = component.voxels.draw(rng)
             if self.min_distance == 0:  # every voxel is far enough
-                return start, self.voxels.draw(rng)
-            goal = self._far_goal(start, rng)
+                return start, component.voxels.draw(rng)
+            goal = self._far_goal(component, start, rng)
             if goal is not None:
                 return start, goal
         raise ValueError(
             f"min_distance {self.min_distance}: none of {MAX_STARTS} random starts has a goal that far "
-            "in the largest free component: lower min_distance"
+            "in its free component: lower min_distance"
         )
 
-    def _far_goal(self, start: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
-        """A voxel centre uniform over those at least ``min_distance`` from ``start``; None if there is none."""
+    def _far_goal(self, component: _Component, start: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+        """A voxel centre of ``component`` uniform over those at least ``min_distance`` from ``start``;
+        None if there is none."""
         for _ in range(QUICK_GOAL_TRIES):
-            goal = self.voxels.draw(rng)
+            goal = component.voxels.draw(rng)
             if _distance(goal, start) >= self.min_distance:
                 return goal
         # Few voxels are far enough: keep the boxes that hold one, halving those that also
         # hold nearer voxels until these are at most half of the volume left. Each drawn goal
         # is still tested, so the goal stays uniform over the far voxels.
-        if _distance(np.abs(start - self._corners).max(axis=0), 0.0) < self.min_distance:
+        if _distance(np.abs(start - component.corners).max(axis=0), 0.0) < self.min_distance:
             return None  # even the far corner of the component's bounding box is too near
-        boxes = self.voxels
+        boxes = component.voxels
         while True:
             nearest = _distance(np.maximum(np.maximum(boxes.first - start, start - boxes.last), 0), 0.0)
             farthest = _distance(np.maximum(np.abs(start - boxes.first), np.abs(start - boxes.last)), 0.0)

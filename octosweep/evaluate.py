@@ -5,7 +5,9 @@ Run at the end of training, or on a finished run directory:
 ``episodes.parquet`` (one row per step, columns in docs/CONTRACTS.md) and
 ``evaluation.json`` into the run directory. ``task=NAME [task.KEY=VALUE ...]`` evaluates the
 policy zero-shot on another task or map instead (the run's reward, observation type, goal
-frame and collision mode kept), into ``<run dir>/transfer/<task name>/``.
+frame and collision mode kept), into ``<run dir>/transfer/<target>/``: the task's name, and
+after a comma the ``task.kwargs`` it was given (``Building,map.seed=7``), which change the
+map or its starts and goals.
 
 The episodes are stepped as one batch by the trainer's own rollout (``run_rollout``), each
 env with its own evaluation seed, and end as the run's training episodes did
@@ -27,7 +29,7 @@ from gymnasium import spaces
 from hydra.errors import HydraException
 from omegaconf import DictConfig
 
-from octosweep.config import compose
+from octosweep.config import compose, run_dir_name
 from octosweep.environment import SB3VectorEnv, env_kwargs, make_vector_env
 from octosweep.files import atomic_write, write_json
 from octosweep.run_dir_cli import parse_settings, run_tool
@@ -150,6 +152,13 @@ def check_inputs(agent: Any, cfg: DictConfig) -> None:
             )
 
 
+def target_name(task_name: str, overrides: list[str]) -> str:
+    """The folder of a zero-shot evaluation in ``transfer/``: the task's name and the
+    ``task.kwargs`` overrides (another map, other ranges), not those of its episodes' length."""
+    kwargs = [o.removeprefix("task.kwargs.") for o in overrides if o.startswith("task.kwargs.")]
+    return run_dir_name(",".join([task_name, *kwargs]))
+
+
 def _is_task_key(key: str) -> bool:
     return key.lstrip("+").split(".")[0] == "task"
 
@@ -175,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = cfg.copy()
             cfg.task = target_task(target)
             check_inputs(trainer.agent, cfg)
-            out = run_dir.path / "transfer" / cfg.task.name
+            out = run_dir.path / "transfer" / target_name(cfg.task.name, target)
         episodes = int(settings["episodes"]) if "episodes" in settings else None
         success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes)
         trainer.close()

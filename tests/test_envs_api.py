@@ -170,6 +170,7 @@ def test_compute_reward_is_batched():
         (dict(collision="bounce"), "collision"),
         (dict(max_step_size=-1.0), "max_step_size"),
         (dict(observation_type="raycast", ray_range=0.0), "ray_range"),
+        (dict(start_range="auto", goal_range="auto", components="most"), "components"),
         (dict(observation_type="raycast", ray_range="far"), "ray_range"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),
         (dict(goal_range=[7.5, 0]), "goal_range"),

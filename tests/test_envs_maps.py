@@ -196,3 +196,96 @@ def test_depth_changes_voxel_size():
     tree = envs.resolve_map("geb079.bt")
     assert OctreeWorld(tree, 14, 1, "compiled").voxel_size == pytest.approx(0.32)
     assert OctreeWorld(tree, None, 1, "compiled").voxel_size == pytest.approx(0.08)
+
+
+BUILDING = {"type": "building", "rooms": [3, 2], "room_size": [3.0, 5.0], "boxes": [1, 2], "pillars": [1, 1]}
+
+
+def _floor_cells(tree):
+    """Every voxel of the building's grid: (centres (n, 3), state strings) from OctoMap itself."""
+    low, high = np.array(tree.getMetricMin()), np.array(tree.getMetricMax())
+    r = tree.getResolution()
+    axes = [np.arange(lo + r / 2, hi, r) for lo, hi in zip(low, high, strict=True)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return centres, np.array([_state(tree, c) for c in centres])
+
+
+def test_a_building_is_its_seed_walled_known_and_one_connected_space():
+    from envs.freespace import FreeSpace
+    from envs.generated import _cached_building as cached_building
+
+    trees = [envs.resolve_map({**BUILDING, "seed": seed}) for seed in (0, 0, 1)]
+    assert trees[0] is trees[1]  # cached per description within a process
+    cached_building.cache_clear()
+    assert envs.resolve_map({**BUILDING, "seed": 0}).write() == trees[0].write()  # the seed alone decides the tree
+    assert trees[2].write() != trees[0].write()
+    for tree in (trees[0], trees[2]):
+        centres, states = _floor_cells(tree)
+        low, high = np.array(tree.getMetricMin()), np.array(tree.getMetricMax())
+        on_hull = (np.abs(centres - low) < 0.2).any(axis=1) | (np.abs(centres - high) < 0.2).any(axis=1)
+        assert (states[on_hull] == "occupied").all()  # outer walls, floor and ceiling
+        assert "unknown" not in set(states)  # inside the hull everything is known
+        inner = states[~on_hull]
+        assert 0.5 < (inner == "free").mean() < 0.97  # inner walls and clutter, mostly free
+        assert _state(tree, high + 1.0) == "unknown"  # outside: no nodes
+        # Doorways join every room, and no clutter cuts one off: one component.
+        assert FreeSpace(tree, tree.getTreeDepth()).labels.max() == 0
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"type": "building"}, "needs a seed"),
+        ({"type": "building", "seed": 1, "floors": 2}, "needs a seed and takes"),
+        ({"type": "building", "seed": -1}, "seed must be"),
+        ({"type": "building", "seed": 1, "rooms": [0, 2]}, "rooms must be"),
+        ({"type": "building", "seed": 1, "room_size": [6.0, 3.0]}, "room_size must be"),
+        ({"type": "building", "seed": 1, "extra_doors": 2}, "extra_doors"),
+        ({"type": "building", "seed": 1, "rooms": [40, 40], "resolution": 0.05}, "voxels"),
+    ],
+)
+def test_building_errors_are_one_line(spec, message):
+    with pytest.raises(ValueError, match=message) as info:
+        envs.resolve_map(spec)
+    assert "\n" not in str(info.value)
+
+
+def test_the_building_task_flies_a_held_out_building():
+    """task=building's env on one generator seed, and the same env on another: both real
+    goal envs with connected starts and goals, raycast observations of one shape."""
+    from octosweep.config import compose
+    from octosweep.environment import env_kwargs
+
+    shapes = []
+    for seed in (0, 1000):
+        cfg = compose("task=building", f"task.kwargs.map.seed={seed}", "observation_type=raycast")
+        env = gym.make(cfg.task.id, max_episode_steps=cfg.task.max_episode_steps, **env_kwargs(cfg))
+        obs, _ = env.reset(seed=3)
+        base = env.unwrapped
+        assert np.linalg.norm(base.goal - base.position) >= 3.0 and base.world.is_free([base.goal]).all()
+        obs, *_ = env.step(env.action_space.sample())
+        shapes.append(obs["observation"].shape)
+    assert shapes == [(26,), (26,)]
+
+
+def test_episodes_on_several_buildings_start_in_each_and_end_in_their_own():
+    """A list of seeds: the buildings side by side, unknown between them; with components="all"
+    the starts fall in every building and each goal in its start's."""
+    from envs.sampling import free_components
+
+    spec = {"type": "building", "seed": [3, 4], "rooms": [2, 1], "room_size": [3.0, 4.0]}
+    env = envs.OctreeEnv(map=spec, start_range="auto", goal_range="auto", min_distance=2.0, components="all")
+    centres, labels = free_components(env.world)
+    assert labels.max() == 2  # two buildings, each one free component
+    component = {tuple(c): label for c, label in zip(centres.round(6), labels, strict=True)}
+    pairs = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        pairs.append((component[tuple(env.position.round(6))], component[tuple(env.goal.round(6))]))
+    assert all(start == goal for start, goal in pairs) and {start for start, _ in pairs} == {1, 2}
+    largest = envs.OctreeEnv(map=spec, start_range="auto", goal_range="auto", min_distance=2.0)
+    starts = set()
+    for seed in range(20):
+        largest.reset(seed=seed)
+        starts.add(component[tuple(largest.position.round(6))])
+    assert len(starts) == 1  # the default: the largest building only

@@ -21,7 +21,7 @@ from analysis.transfer import evaluations, per_seed, transfer_matrix, transfer_t
 from octosweep.config import compose
 from octosweep.distributed import LocalComm
 from octosweep.environment import env_kwargs
-from octosweep.evaluate import episode_success, main, run_episodes
+from octosweep.evaluate import episode_success, main, run_episodes, target_name
 from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
 from octosweep.trainer import Trainer
@@ -138,7 +138,9 @@ def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     # A map file as the target: the office scan, start and goal drawn in its free space.
     bt = Path(envs.__file__).parent / "data" / "geb079.bt"
     assert main([f"run_dir={run}", "task=map", f"task.kwargs.map={bt}", "task.max_episode_steps=5", "episodes=2"]) == 0
-    assert pd.read_parquet(run / "transfer" / "Map" / "episodes.parquet").episode.nunique() == 2
+    (folder,) = (run / "transfer").glob("Map,*")  # named by the map it was given
+    assert folder.name == target_name("Map", [f"task.kwargs.map={bt}"])
+    assert pd.read_parquet(folder / "episodes.parquet").episode.nunique() == 2
 
 
 def test_a_raycast_policy_flies_a_map_its_voxel_twin_cannot(tmp_path):
