@@ -13,6 +13,7 @@ import numpy as np
 import octomap
 
 from envs.maps import MapSpec, resolve_map
+from envs.memory import FrameStack
 from envs.options import CollisionMode, GoalFrame, ObservationType, RewardType, choice, names
 from envs.query import CompiledBackend
 from envs.sampling import FreeSpaceSampler, RangeSampler
@@ -57,6 +58,7 @@ class NavigationTask:
         collision: str = "stay",
         ray_range: float = 4.0,
         components: str = "largest",
+        frame_stack: int = 1,
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -89,7 +91,14 @@ class NavigationTask:
             self.probe_layer = np.zeros(len(self.probes), dtype=np.int64)
         else:
             self.probes, self.probe_layer = self.world.offsets, self.world.offset_layer
-        self.observation_size = len(self.probes)
+        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) or frame_stack < 1:
+            raise ValueError(f"frame_stack must be a whole number >= 1 (frames observed), got {frame_stack!r}")
+        self.frame_stack = int(frame_stack)
+        # One frame: what the agent sees now; its observation is the last frame_stack of them.
+        self.frame_size = len(self.probes)
+        self.observation_size = self.frame_size * self.frame_stack
+        self._memory = FrameStack(self.frame_stack, self.frame_size) if self.frame_stack > 1 else None
+        self._frame = np.empty((0, self.frame_size), dtype=np.float32)
         auto = [r is not None and isinstance(r, str) and r == "auto" for r in (start_range, goal_range)]
         if any(auto) and not all(auto):
             raise ValueError("start_range and goal_range must both be 'auto' or both be explicit")
@@ -196,15 +205,28 @@ class NavigationTask:
         ``squeeze``: a batch of one returned without its batch axis (the single env).
         """
         out = self._outputs(state.shape[1], squeeze) if out is None else out
+        frame = self._frame_buffer(out[0], state.shape[1])
         if self._compiled:
-            compiled_observe(indices, state, *self._map_args, *out)
+            compiled_observe(indices, state, *self._map_args, frame, out[1], out[2])
         else:
             write_goals(indices, state, self._consts, self._codes, out[1], out[2])
-            self._octomap_observation(state, indices, out[0])
+            self._octomap_observation(state, indices, frame)
+        if self._memory is not None:
+            self._memory.restart(indices, frame)
+            self._memory.write(out[0], indices)
         return out
 
+    def _frame_buffer(self, observation: np.ndarray, n: int) -> np.ndarray:
+        """Where the kernels write each agent's newest frame: the observation itself, or with a
+        frame stack a buffer of one frame per agent, which the stack then takes in."""
+        if self._memory is None:
+            return observation
+        if len(self._frame) != n:
+            self._frame = np.empty((n, self.frame_size), dtype=np.float32)
+        return self._frame
+
     def _octomap_observation(self, state: np.ndarray, indices: np.ndarray, observation: np.ndarray) -> None:
-        rows = observation.reshape(state.shape[1], self.observation_size)
+        rows = observation.reshape(state.shape[1], self.frame_size)
         if self.observation_type == "raycast":
             rows[indices] = self.world.ray_fractions(state[POS, indices], self.probes) * self.ray_range
         else:
@@ -230,10 +252,31 @@ class NavigationTask:
         if array.size != n * 3:
             raise ValueError(f"action must have shape {(n, 3) if n > 1 else (3,)}, got {np.shape(actions)}")
         obs = self._outputs(n, squeeze)
+        frame = self._frame_buffer(obs[0], n)
         if self._compiled:
-            if not compiled_step(active, state, array, *self._map_args, *obs, values, flags, self._scratch):
+            if not compiled_step(
+                active, state, array, *self._map_args, frame, obs[1], obs[2], values, flags, self._scratch
+            ):
                 raise ValueError("action must be finite")
-            return obs
+        else:
+            self._octomap_step(state, array, active, values, flags, obs, frame)
+        if self._memory is not None:
+            self._memory.push(np.flatnonzero(active), frame)
+            self._memory.write(obs[0])
+        return obs
+
+    def _octomap_step(
+        self,
+        state: np.ndarray,
+        array: np.ndarray,
+        active: np.ndarray,
+        values: np.ndarray,
+        flags: np.ndarray,
+        obs: tuple[np.ndarray, np.ndarray, np.ndarray],
+        frame: np.ndarray,
+    ) -> None:
+        """``compiled_step`` on the octomap backend: its kernels around OctoMap's queries."""
+        n = state.shape[1]
         clipped = clip_targets(active, state, array, self._consts)
         if clipped is None:
             raise ValueError("action must be finite")
@@ -247,8 +290,7 @@ class NavigationTask:
                 state[POS, hit], targets[hit], self._collision_code, self.max_step_size, self.world.collides
             )
         finish_moves(active, collided, acts, targets, state, self._consts, self._codes, obs[1], obs[2], values, flags)
-        self._octomap_observation(state, moving, obs[0])
-        return obs
+        self._octomap_observation(state, moving, frame)
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any = None) -> np.ndarray:
         """Reward for reaching ``achieved_goal`` when ``desired_goal`` was wanted; works on batches."""

@@ -42,6 +42,7 @@ class OctreeEnv(gym.Env):
         collision: str = "stay",
         ray_range: float = 4.0,
         components: str = "largest",
+        frame_stack: int = 1,
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -61,6 +62,7 @@ class OctreeEnv(gym.Env):
             collision,
             ray_range,
             components,
+            frame_stack,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space

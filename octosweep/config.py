@@ -261,6 +261,8 @@ class Config:
     observation_type: ObservationType = ObservationType.continuous
     # observation_type=raycast: how far the rays reach, in steps (docs/environments.md, Raycast).
     ray_range: float = 4.0
+    # Memory: the observation is the last frame_stack frames, oldest first (docs/environments.md).
+    frame_stack: int = 1
     goal_frame: GoalFrame = GoalFrame.absolute
     # What a blocked move does (docs/environments.md, Collisions); stay is the thesis's.
     collision: CollisionMode = CollisionMode.stay

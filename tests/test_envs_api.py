@@ -171,6 +171,8 @@ def test_compute_reward_is_batched():
         (dict(max_step_size=-1.0), "max_step_size"),
         (dict(observation_type="raycast", ray_range=0.0), "ray_range"),
         (dict(start_range="auto", goal_range="auto", components="most"), "components"),
+        (dict(frame_stack=0), "frame_stack"),
+        (dict(frame_stack=2.5), "frame_stack"),
         (dict(observation_type="raycast", ray_range="far"), "ray_range"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),
         (dict(goal_range=[7.5, 0]), "goal_range"),

@@ -19,15 +19,28 @@ def _compare_infos(a, b):
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize(
-    "task_id", ["octree/RandomDirectionSparseContinuous-v0", "octree/WallNear-v0", "octree/OfficeRandomized-v0"]
+    "task_id, kwargs",
+    [
+        ("octree/RandomDirectionSparseContinuous-v0", {}),
+        ("octree/WallNear-v0", {}),
+        ("octree/OfficeRandomized-v0", {}),
+        ("octree/WallNear-v0", {"frame_stack": 3, "observation_type": "raycast"}),
+    ],
 )
-def test_vector_equals_single_envs(task_id, mode):
+def test_vector_equals_single_envs(task_id, kwargs, mode):
     n, steps = 5, 60
     vec = gym.make_vec(
-        task_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, max_episode_steps=25
+        task_id,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=mode,
+        max_episode_steps=25,
+        **kwargs,
     )
     assert isinstance(vec.unwrapped, OctreeVectorEnv)
-    ref = SyncVectorEnv([lambda: gym.make(task_id, max_episode_steps=25) for _ in range(n)], autoreset_mode=mode)
+    ref = SyncVectorEnv(
+        [lambda: gym.make(task_id, max_episode_steps=25, **kwargs) for _ in range(n)], autoreset_mode=mode
+    )
     obs_v, _ = vec.reset(seed=11)
     obs_r, _ = ref.reset(seed=11)
     rng = np.random.default_rng(0)
@@ -65,3 +78,30 @@ def test_vector_attributes_and_reward():
         OctreeVectorEnv(num_envs=0, **gym.spec("octree/EmptyRandomized-v0").kwargs)
     with pytest.raises(ValueError, match="autoreset_mode"):
         OctreeVectorEnv(num_envs=2, autoreset_mode="sometimes", **gym.spec("octree/EmptyRandomized-v0").kwargs)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "octomap"])
+def test_a_frame_stack_is_the_last_frames_of_the_plain_env(backend):
+    """frame_stack=k: the observation is the plain env's last k observations, oldest first,
+    an episode's first one repeated; the goals are the plain env's."""
+    k = 3
+    plain, stacked = (
+        gym.make("octree/WallNear-v0", backend=backend, frame_stack=f, max_episode_steps=6) for f in (1, k)
+    )
+    assert stacked.observation_space["observation"].shape == (26 * k,)
+    rng = np.random.default_rng(1)
+    for episode in range(3):
+        a, _ = plain.reset(seed=episode)
+        b, _ = stacked.reset(seed=episode)
+        frames, done = [a["observation"]] * k, False
+        while True:
+            np.testing.assert_array_equal(b["observation"], np.concatenate(frames[-k:]))
+            np.testing.assert_array_equal(b["desired_goal"], a["desired_goal"])
+            if done:
+                break
+            action = rng.uniform(-1, 1, 3).astype(np.float32)
+            a, _, terminated, truncated, _ = plain.step(action)
+            b, *_ = stacked.step(action)
+            frames.append(a["observation"])
+            done = terminated or truncated
+        assert len(frames) > k  # the stack really rolled
