@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import octomap
@@ -72,19 +73,25 @@ def _spanning_doors(rng: np.random.Generator, nx: int, ny: int) -> set[tuple[int
     return doors
 
 
-def _floor_plan(
-    rng: np.random.Generator,
-    rooms: tuple[int, int],
-    room_size: tuple[float, float],
-    height: float,
-    resolution: float,
-    door_width: float,
-    extra_doors: float,
-    boxes: tuple[int, int],
-    pillars: tuple[int, int],
-) -> np.ndarray:
+@dataclass(frozen=True)
+class Layout:
+    """What every building of a map is drawn from, its seed aside: ``make_building``'s keys, checked."""
+
+    rooms: tuple[int, int]
+    room_size: tuple[float, float]
+    height: float
+    resolution: float
+    door_width: float
+    extra_doors: float
+    boxes: tuple[int, int]
+    pillars: tuple[int, int]
+
+
+def _floor_plan(rng: np.random.Generator, layout: Layout) -> np.ndarray:
     """The building as a dense (X, Y, Z) bool grid of voxels, True = occupied, all of it known."""
-    nx, ny = rooms
+    nx, ny = layout.rooms
+    room_size, height, resolution = layout.room_size, layout.height, layout.resolution
+    door_width, extra_doors, boxes, pillars = layout.door_width, layout.extra_doors, layout.boxes, layout.pillars
     widths = [_cells(rng.uniform(*room_size), resolution) for _ in range(nx)]
     depths = [_cells(rng.uniform(*room_size), resolution) for _ in range(ny)]
     # The index of each wall plane: walls one voxel thick between and around the rooms.
@@ -135,35 +142,20 @@ def _floor_plan(
 
 
 @functools.lru_cache(maxsize=32)
-def _cached_building(
-    seeds: tuple[int, ...],
-    rooms: tuple[int, int],
-    room_size: tuple[float, float],
-    height: float,
-    resolution: float,
-    door_width: float,
-    extra_doors: float,
-    boxes: tuple[int, int],
-    pillars: tuple[int, int],
-) -> octomap.OcTree:
-    plans = [
-        _floor_plan(
-            np.random.default_rng(seed), rooms, room_size, height, resolution, door_width, extra_doors, boxes, pillars
-        )
-        for seed in seeds
-    ]
+def _cached_building(seeds: tuple[int, ...], layout: Layout) -> octomap.OcTree:
+    plans = [_floor_plan(np.random.default_rng(seed), layout) for seed in seeds]
     # Side by side on a square grid of cells as large as the largest plan and a gap, the whole
     # centred on the origin in x and y, floors at z = 0, voxel centres on OctoMap's grid.
     columns = int(np.ceil(np.sqrt(len(plans))))
     pitch = np.max([plan.shape[:2] for plan in plans], axis=0) + GAP_VOXELS
     rows = -(-len(plans) // columns)
     centre = np.array([columns * pitch[0] - GAP_VOXELS, rows * pitch[1] - GAP_VOXELS]) // 2
-    tree = octomap.OcTree(resolution)
+    tree = octomap.OcTree(layout.resolution)
     for value in (False, True):
         for k, plan in enumerate(plans):
             corner = np.array([*(np.array([k % columns, k // columns]) * pitch - centre), -1])
             cells = np.argwhere(plan == value)
-            tree.updateNodes((cells + corner + 0.5) * resolution, value, True)  # lazy: inner nodes once below
+            tree.updateNodes((cells + corner + 0.5) * layout.resolution, value, True)  # lazy: inner nodes once below
     tree.updateInnerOccupancy()
     return tree
 
@@ -204,8 +196,7 @@ def make_building(
     sizes = _range(room_size, "room_size")
     if sizes[0] < float(door_width):
         raise ValueError(f"map: room_size must be at least door_width ({door_width}) wide, got {room_size!r}")
-    return _cached_building(
-        tuple(int(s) for s in seeds),
+    layout = Layout(
         counts,
         sizes,
         float(height),
@@ -215,3 +206,4 @@ def make_building(
         _range(boxes, "boxes", integer=True),
         _range(pillars, "pillars", integer=True),
     )
+    return _cached_building(tuple(int(s) for s in seeds), layout)

@@ -59,6 +59,20 @@ def _tasks() -> dict[str, tuple[int, dict[str, Any]]]:
         tasks[f"{name}-v0"] = (200, {**_COMMON, "map": _WALL_ROOM, "visual_range": visual_range, **_ACROSS})
     tasks["Office-v0"] = (1000, {**_OFFICE, "start_range": OFFICE_START, "goal_range": OFFICE_GOAL})
     tasks["OfficeRandomized-v0"] = (1000, {**_OFFICE, "start_range": "auto", "goal_range": "auto", "min_distance": 5.0})
+    # A generated building (envs.generated): map={"type": "building", "seed": N}; a list of
+    # seeds puts several side by side, each episode in one of them.
+    tasks["Building-v0"] = (
+        200,
+        {
+            **_COMMON,
+            "map": {"type": "building", "seed": 0},
+            "visual_range": 1,
+            "start_range": "auto",
+            "goal_range": "auto",
+            "min_distance": 3.0,
+            "components": "all",
+        },
+    )
     # Any map file: pass map=..., and explicit ranges or "auto" (the defaults).
     tasks["Map-v0"] = (
         1000,

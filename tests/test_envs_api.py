@@ -23,6 +23,7 @@ EXPECTED = {f"octree/RandomDirection{r}{o}-v0" for r in ("Sparse", "Dense") for 
         "WallFar",
         "Office",
         "OfficeRandomized",
+        "Building",
         "Map",
     )
 }

@@ -115,6 +115,17 @@ def test_evaluation_episodes_are_the_single_env_episodes(overrides, n):
     pd.testing.assert_frame_equal(frame, expected)
 
 
+def assert_single_env_episodes(run: Path, out: Path, n_episodes: int, *target: str) -> None:
+    """``out``'s episodes are those of ``run``'s policy on the single envs of the task that
+    ``target`` composes to, with the run's own env settings."""
+    trainer = Trainer.from_run_dir(RunDir(run))
+    cfg = trainer.cfg.copy()
+    cfg.task = compose(*target).task
+    expected = single_env_episodes(trainer.agent, cfg, n_episodes, seed=trainer.cfg.seed)
+    trainer.close()
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet"), expected)
+
+
 def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     """``task=NAME`` evaluates a run's policy on a task it never trained on: the episodes of
     that task's envs (the single-env reference), with the run's own frame and observation,
@@ -125,13 +136,7 @@ def test_zero_shot_evaluation_on_other_tasks_and_maps(tmp_path, capsys):
     out = run / "transfer" / "WallNear"
     assert str(out) in capsys.readouterr().out
     assert not (run / "episodes.parquet").exists()
-
-    trainer = Trainer.from_run_dir(RunDir(run))
-    target = trainer.cfg.copy()
-    target.task = compose("task=wall_near", "task.max_episode_steps=8").task
-    expected = single_env_episodes(trainer.agent, target, 4, seed=trainer.cfg.seed)
-    trainer.close()
-    pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet"), expected)
+    assert_single_env_episodes(run, out, 4, "task=wall_near", "task.max_episode_steps=8")
     evaluation = json.loads((out / "evaluation.json").read_text())
     assert evaluation["task_id"] == "octree/WallNear-v0" and evaluation["env_kwargs"]["goal_frame"] == "relative"
 
@@ -153,12 +158,7 @@ def test_a_raycast_policy_flies_a_map_its_voxel_twin_cannot(tmp_path):
     assert main([f"run_dir={run}", "task=office", "task.max_episode_steps=6", "episodes=2"]) == 0
     out = run / "transfer" / "Office"
     assert json.loads((out / "evaluation.json").read_text())["env_kwargs"]["ray_range"] == 3
-    trainer = Trainer.from_run_dir(RunDir(run))
-    target = trainer.cfg.copy()
-    target.task = compose("task=office", "task.max_episode_steps=6").task
-    expected = single_env_episodes(trainer.agent, target, 2, seed=trainer.cfg.seed)
-    trainer.close()
-    pd.testing.assert_frame_equal(pd.read_parquet(out / "episodes.parquet"), expected)
+    assert_single_env_episodes(run, out, 2, "task=office", "task.max_episode_steps=6")
 
 
 def test_transfer_matrix_reads_each_seeds_own_and_zero_shot_episodes(tmp_path):

@@ -4,7 +4,7 @@
 # seeds and evaluate zero-shot on others (python -m octosweep.evaluate ... task=building
 # task.kwargs.map.seed=N), ideally with observation_type=raycast goal_frame=relative.
 name: Building
-id: octree/Map-v0
+id: octree/Building-v0
 max_episode_steps: 200
 eval_episodes: 20
 kwargs:
