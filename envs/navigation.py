@@ -82,7 +82,8 @@ class NavigationTask:
         if not np.isfinite(max_step_size) or max_step_size <= 0:
             raise ValueError(f"max_step_size must be a positive number, got {max_step_size!r}")
         self.max_step_size = float(max_step_size)
-        if not isinstance(ray_range, (int, float, np.number)) or not np.isfinite(ray_range) or ray_range <= 0:
+        number = isinstance(ray_range, (int, float, np.number)) and not isinstance(ray_range, bool)
+        if not number or not np.isfinite(ray_range) or ray_range <= 0:
             raise ValueError(f"ray_range must be a positive number (steps), got {ray_range!r}")
         self.ray_range = float(ray_range)
         # What the observation reads: the rays' vectors (raycast) or the voxel offsets.

@@ -175,6 +175,7 @@ def test_compute_reward_is_batched():
         (dict(frame_stack=0), "frame_stack"),
         (dict(frame_stack=2.5), "frame_stack"),
         (dict(observation_type="raycast", ray_range="far"), "ray_range"),
+        (dict(observation_type="raycast", ray_range=True), "ray_range"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),
         (dict(goal_range=[7.5, 0]), "goal_range"),
         (dict(start_range=[-50.0, 0, 0]), "start_range"),
