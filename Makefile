@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)  ## create .venv and install the project with its test tools
 
 test: $(STAMP)  ## run the test suite (slow learning checks excluded)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n auto --dist loadfile -m "not slow"
 
 lint: $(STAMP)  ## style and bug checks (ruff), formatting (ruff format --check), types of envs/ and octosweep/ (mypy)
 	$(PY) -m ruff check .
@@ -82,8 +82,8 @@ TEST_SEEDS = $(PY) -m octosweep +search=$(SEARCH) $(ARGS) --cfg hydra -p hydra.s
 
 tune: $(STAMP)  ## an Optuna search (conf/search/$(SEARCH).yaml); prints the best trial and validates it on the search's test seeds
 	$(PY) -m octosweep -m +search=$(SEARCH) $(ARGS)
-	@dir="$$($(TUNE_DIR))" && echo "$$dir/optimization_results.yaml:" && cat "$$dir/optimization_results.yaml"
-	@if $(TEST_SEEDS) | grep -q '^- '; then $(PY) -m octosweep.validate "$$($(TUNE_DIR))"; \
+	@dir="$$($(TUNE_DIR))" && echo "$$dir/optimization_results.yaml:" && cat "$$dir/optimization_results.yaml" && \
+	if $(TEST_SEEDS) | grep -q '^- '; then $(PY) -m octosweep.validate "$$dir"; \
 	else echo "conf/search/$(SEARCH).yaml declares no hydra.sweeper.validation.test_seeds: not validated"; fi
 
 tune-dir: $(STAMP)  ## print the sweep directory `make tune` runs SEARCH into

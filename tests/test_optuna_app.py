@@ -1,5 +1,5 @@
 """The Optuna sweeper on the real training app (``python -m octosweep``), tiny config:
-trials of several seeds, their aggregate, and a study killed mid-trial that resumes."""
+a study of trials of several seeds, killed mid-trial, resumes and holds their aggregate."""
 
 import json
 import os
@@ -32,50 +32,20 @@ def search(sweep_dir: Path, *overrides: str) -> list[str]:
     return [sys.executable, "-m", "octosweep", "-m", "+search=quick", f"hydra.sweep.dir={sweep_dir}", *TINY, *overrides]
 
 
-def runs_by_trial(sweep_dir: Path) -> dict[int, dict[int, Path]]:
-    """trial number (of the first trial that ran it) -> seed -> run dir."""
-    found: dict[int, dict[int, Path]] = {}
+def runs_by_params(sweep_dir: Path) -> dict[float, dict[int, Path]]:
+    """actor_lr (a trial's params) -> seed -> run dir: a re-queued trial has a new number but
+    its failed one's params, and resumes its runs."""
+    found: dict[float, dict[int, Path]] = {}
     for path in sweep_dir.rglob("result.json"):
         config = yaml.safe_load(path.with_name("config.yaml").read_text())
-        found.setdefault(config["trial"]["number"], {})[config["seed"]] = path.parent
+        found.setdefault(config["agent"]["actor_lr"], {})[config["seed"]] = path.parent
     return found
 
 
-def test_a_trial_runs_its_params_on_its_seeds_and_reports_their_median(tmp_path):
-    sweep_dir = tmp_path / "sweep"
-    proc = subprocess.run(
-        search(sweep_dir, "hydra.sweeper.n_trials=2", "hydra.sweeper.seeds_per_trial=3"),
-        cwd=ROOT,
-        env=sweep_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-
-    study = optuna.load_study(study_name="tune_quick", storage=f"sqlite:///{sweep_dir / 'optuna.db'}")
-    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 2
-    runs = runs_by_trial(sweep_dir)
-    for trial in study.trials:
-        assert sorted(runs[trial.number]) == [1000, 1001, 1002]  # the search's seeds, not 0-4
-        values, curves = {}, {}
-        for seed, run_dir in runs[trial.number].items():
-            result = json.loads((run_dir / "result.json").read_text())
-            config = yaml.safe_load((run_dir / "config.yaml").read_text())
-            assert config["agent"]["actor_lr"] == trial.params["agent.actor_lr"]  # trained with the params
-            values[seed] = result["objective"]["value"]
-            curves[seed] = pd.read_csv(run_dir / "progress.csv").test_success.tolist()
-        assert {f"seed={s}": v for s, v in values.items()} == {
-            k: v for k, v in trial.user_attrs.items() if k.startswith("seed=")
-        }
-        assert trial.value == statistics.median(values.values())
-        # What the pruner saw at each epoch: the median of the three seeds' test success.
-        assert trial.intermediate_values == {e: statistics.median(c[e - 1] for c in curves.values()) for e in (1, 2)}
-    table = pd.read_csv(sweep_dir / "trials.csv")
-    assert {"user_attrs_seed=1000", "user_attrs_seed=1001", "user_attrs_seed=1002"} <= set(table.columns)
-
-
-def test_a_killed_study_resumes_without_running_a_finished_seed_again(tmp_path):
+def test_a_killed_study_resumes_and_each_trial_reports_the_median_of_its_seeds(tmp_path):
+    """A study of 2 trials x 3 seeds, killed once two seeds have finished: the same command
+    trains no finished seed again, and each trial then holds its seeds' values and their
+    median, and gave the pruner the median of their test success at each epoch."""
     sweep_dir = tmp_path / "sweep"
     args = (
         "hydra.sweeper.n_trials=2",
@@ -101,17 +71,31 @@ def test_a_killed_study_resumes_without_running_a_finished_seed_again(tmp_path):
     proc.wait()
     finished = {path.parent: path.read_text() for path in sweep_dir.rglob("result.json")}
 
-    subprocess.run(search(sweep_dir, *args), cwd=ROOT, env=sweep_env(), check=True, capture_output=True, timeout=300)
-    study = optuna.load_study(study_name="tune_quick", storage=f"sqlite:///{sweep_dir / 'optuna.db'}")
-    budget = counted(study.trials)
-    assert len(budget) == 2 and all(t.state == TrialState.COMPLETE for t in budget)
-    assert all(
-        sorted(k for k in t.user_attrs if k.startswith("seed=")) == ["seed=1000", "seed=1001", "seed=1002"]
-        for t in budget
+    resumed = subprocess.run(
+        search(sweep_dir, *args), cwd=ROOT, env=sweep_env(), capture_output=True, text=True, timeout=300
     )
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     for run_dir, before in finished.items():
         assert (run_dir / "result.json").read_text() == before  # skipped, not trained again
     results = list(sweep_dir.rglob("result.json"))
     assert len(results) == 6  # 2 trials x 3 seeds, one run dir each
     for path in results:
         assert pd.read_csv(path.with_name("progress.csv")).epoch.tolist() == [1, 2]  # no epoch twice
+
+    study = optuna.load_study(study_name="tune_quick", storage=f"sqlite:///{sweep_dir / 'optuna.db'}")
+    budget = counted(study.trials)
+    assert len(budget) == 2 and all(t.state == TrialState.COMPLETE for t in budget)
+    runs = runs_by_params(sweep_dir)
+    for trial in budget:
+        seeds = runs[trial.params["agent.actor_lr"]]  # trained with the trial's params
+        assert sorted(seeds) == [1000, 1001, 1002]  # the search's seeds, not 0-4
+        values = {s: json.loads((d / "result.json").read_text())["objective"]["value"] for s, d in seeds.items()}
+        curves = {s: pd.read_csv(d / "progress.csv").test_success.tolist() for s, d in seeds.items()}
+        assert {f"seed={s}": v for s, v in values.items()} == {
+            k: v for k, v in trial.user_attrs.items() if k.startswith("seed=")
+        }
+        assert trial.value == statistics.median(values.values())
+        # What the pruner saw at each epoch: the median of the three seeds' test success.
+        assert trial.intermediate_values == {e: statistics.median(c[e - 1] for c in curves.values()) for e in (1, 2)}
+    table = pd.read_csv(sweep_dir / "trials.csv")
+    assert {"user_attrs_seed=1000", "user_attrs_seed=1001", "user_attrs_seed=1002"} <= set(table.columns)

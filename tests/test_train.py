@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -11,7 +12,7 @@ import time
 
 import pandas as pd
 import pytest
-from conftest import ROOT, app_env, run_app, run_command
+from conftest import ROOT, app_env, run_app, run_command, run_job
 
 from octosweep.run_files import EPISODE_COLUMNS, PROGRESS_COLUMNS
 from octosweep.rundir import read_checkpoint
@@ -54,30 +55,32 @@ def test_run_directory_holds_everything(tmp_path, tiny):
 def test_epoch_updates_sizes_an_epoch_in_gradient_steps(tmp_path, tiny):
     # 5 updates an epoch in cycles of 2 batches: 3 cycles (6 updates), whatever n_cycles says.
     run = tmp_path / "run"
-    run_app(*tiny, "epochs=2", "protocol.n_batches=2", "protocol.epoch_updates=5", f"hydra.run.dir={run}")
+    run_job(run, *tiny, "epochs=2", "protocol.n_batches=2", "protocol.epoch_updates=5")
     progress = pd.read_csv(run / "progress.csv")
     assert progress.updates.tolist() == [6, 12]
     assert progress.env_steps.tolist() == [12, 24]  # 3 cycles x 2 envs x T=2 steps
 
 
 def test_same_seed_same_progress(tmp_path, tiny):
+    # In one process: whatever global state the first run leaves must not reach the second.
     frames = []
     for name in ("a", "b"):
-        run_app(*tiny, "epochs=1", "seed=3", "evaluate=false", f"hydra.run.dir={tmp_path / name}")
+        run_job(tmp_path / name, *tiny, "epochs=1", "seed=3", "evaluate=false")
         frames.append(pd.read_csv(tmp_path / name / "progress.csv").drop(columns=["wall_s", "cpu_s"]))
     pd.testing.assert_frame_equal(frames[0], frames[1])
-    run_app(*tiny, "epochs=1", "seed=4", "evaluate=false", f"hydra.run.dir={tmp_path / 'c'}")
+    run_job(tmp_path / "c", *tiny, "epochs=1", "seed=4", "evaluate=false")
     other = pd.read_csv(tmp_path / "c" / "progress.csv").drop(columns=["wall_s", "cpu_s"])
     assert not other.equals(frames[0])
 
 
-def test_finished_run_is_skipped(tmp_path, tiny):
+def test_finished_run_is_skipped(tmp_path, tiny, caplog):
     run = tmp_path / "run"
-    args = (*tiny, "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
-    run_app(*args)
+    args = (*tiny, "epochs=1", "evaluate=false")
+    run_job(run, *args)
     before = (run / "result.json").read_bytes(), (run / "result.json").stat().st_mtime_ns
-    proc = run_app(*args)
-    assert "is finished; skipping it" in proc.stdout + proc.stderr
+    with caplog.at_level(logging.INFO, logger="octosweep.app"):
+        run_job(run, *args)
+    assert "is finished; skipping it" in caplog.text
     assert ((run / "result.json").read_bytes(), (run / "result.json").stat().st_mtime_ns) == before
 
 
@@ -124,7 +127,7 @@ def test_sigkill_then_resume_from_last_epoch(tmp_path, capsys):
 @pytest.mark.parametrize("agent", ["her_td3", "her_sac", "her_tqc", "her_crossq"])
 def test_other_agents_train(tmp_path, tiny, agent):
     run = tmp_path / agent
-    run_app(*tiny, f"agent={agent}", "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
+    run_job(run, *tiny, f"agent={agent}", "epochs=1", "evaluate=false")
     assert json.loads((run / "result.json").read_text())["status"] == "complete"
 
 
@@ -158,7 +161,7 @@ def test_two_modes_get_one_line_error(tmp_path, capsys):
 
 def test_evaluate_command_on_a_finished_run(tmp_path, tiny):
     run = tmp_path / "run"
-    run_app(*tiny, "epochs=1", "evaluate=false", f"hydra.run.dir={run}")
+    run_job(run, *tiny, "epochs=1", "evaluate=false")
     assert not (run / "episodes.parquet").exists()
     proc = subprocess.run(
         [sys.executable, "-m", "octosweep.evaluate", f"run_dir={run}", "episodes=5"],
