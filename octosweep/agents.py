@@ -506,7 +506,7 @@ def make_agent(cfg: DictConfig, env: Any, normalizer: ObsGoalNormalizer, comm: C
         replay_buffer_class=NStepHerReplayBuffer,
         replay_buffer_kwargs=dict(
             n_sampled_goal=agent.replay_k,
-            goal_selection_strategy="future",
+            goal_selection_strategy=plain(agent.goal_selection),
             n_step=agent.n_step,
             gamma=gamma,
             normalizer=normalizer,  # the batches it samples are normalised as the policy's input

@@ -52,6 +52,15 @@ class TargetUpdate(str, Enum):
     step = "step"
 
 
+class GoalSelection(str, Enum):
+    """Which later goals HER relabels a transition with (SB3's ``GoalSelectionStrategy``):
+    one achieved later in its episode (the thesis's), the episode's last, or any of it."""
+
+    future = "future"
+    final = "final"
+    episode = "episode"
+
+
 class ObjectiveName(str, Enum):
     last5_mean = "last5_mean"
     auc = "auc"
@@ -109,6 +118,7 @@ class AgentConfig:
     random_eps: float = 0.3
     noise_eps: float = 0.2
     replay_k: int = 4
+    goal_selection: GoalSelection = GoalSelection.future
     # Critic targets over this many steps of an episode (n-step returns, rewards relabelled
     # with the HER goal at every step); 1: the thesis's one-step target.
     n_step: int = 1

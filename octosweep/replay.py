@@ -203,7 +203,3 @@ class NStepHerReplayBuffer(HerReplayBuffer):
             return super().sample(batch_size, normalizer)
         finally:
             self.ep_length = capacity_lengths
-
-
-# Old name, kept for now: the buffer is named after what its batches hold (n-step returns).
-FilledHerReplayBuffer = NStepHerReplayBuffer

@@ -62,6 +62,35 @@ def test_sample_is_sb3s_sample(replay_k: int, rollouts: int, full: bool) -> None
             assert np.array_equal(ours_rng, np.random.get_state()[1])  # the same draws, no more
 
 
+@pytest.mark.parametrize("strategy", ["final", "episode"])
+def test_goal_selection_relabels_with_the_strategys_goals(strategy: str) -> None:
+    """agent.goal_selection reaches SB3's goal sampler: each relabelled goal is its episode's
+    last achieved goal (final) or one of its episode's (episode), and the batch is SB3's own."""
+    trainer = filled(6, f"agent.goal_selection={strategy}")
+    buffer = trainer.agent.replay_buffer
+    buffer.normalizer = None  # raw goals, to compare with the buffer's rows
+    np.random.seed(0)
+    batch = buffer.sample(64)
+    np.random.seed(0)
+    assert_same_batch(batch, buffer._sb3_sample(64))
+    np.random.seed(0)
+    sampled = np.random.choice(buffer.valid_indices(), size=64, replace=True)
+    n_virtual = int(buffer.her_ratio * 64)
+    rows, envs = np.divmod(sampled[:n_virtual], buffer.n_envs)  # the relabelled draws, returned last
+    achieved = buffer.next_observations["achieved_goal"]
+    for i, (row, e) in enumerate(zip(rows, envs, strict=True)):
+        goal = batch.observations["desired_goal"][64 - n_virtual + i].numpy()
+        start, length = buffer.ep_start[row, e], buffer.ep_length[row, e]
+        episode = [(start + k) % buffer.buffer_size for k in range(length)]
+        if strategy == "final":
+            assert np.array_equal(goal, achieved[episode[-1], e])
+        else:
+            assert any(np.array_equal(goal, achieved[r, e]) for r in episode)
+    episode_ends = {(start + length - 1) % buffer.buffer_size for start, length in
+                    zip(buffer.ep_start[rows, envs], buffer.ep_length[rows, envs], strict=True)}  # fmt: skip
+    assert len(episode_ends) > 1  # goals from several episodes
+
+
 def test_the_buffer_normalises_its_batches_with_the_agents_normaliser() -> None:
     trainer = filled(2)
     buffer = trainer.agent.replay_buffer

@@ -137,6 +137,7 @@ def test_other_agents_train(tmp_path, tiny, agent):
         ("reward_type=shaped", "reward_type"),
         ("goal_frame=egocentric", "goal_frame"),
         ("collision=bounce", "collision"),
+        ("agent.goal_selection=nearest", "goal_selection"),
         ("agent.actor_lr=-1", "agent.actor_lr must be > 0"),
         ("epochs=0", "epochs must be >= 1"),
         ("agent.polyak=1.5", "agent.polyak must be in [0, 1)"),
