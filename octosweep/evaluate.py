@@ -90,12 +90,17 @@ class EpisodeRecorder(StepRecorder):
         return pd.DataFrame(data, columns=list(EPISODE_COLUMNS))
 
 
-def run_episodes(agent: Any, cfg: DictConfig, n_episodes: int, seed: int) -> tuple[pd.DataFrame, float]:
+def run_episodes(
+    agent: Any, cfg: DictConfig, n_episodes: int, seed: int, zero_shot: bool = False
+) -> tuple[pd.DataFrame, float]:
     """``n_episodes`` deterministic episodes stepped together (one batched policy call per
     step), episode i reset with the seed ``stream_seed(seed, EVAL_STREAM, i)``; returns one
-    row per step and the env's max step size."""
+    row per step and the env's max step size. ``zero_shot``: ``cfg``'s task is not the one
+    ``agent`` trained on, so its observations' shapes are checked first."""
     env = make_vector_env(cfg, n_episodes)
     try:
+        if zero_shot:
+            check_inputs(agent, env, cfg.task.name)
         recorder = EpisodeRecorder(env)
         seeds = [stream_seed(seed, EVAL_STREAM, i) for i in range(n_episodes)]
         run_rollout(agent, env, int(cfg.task.max_episode_steps), seeds, recorder=recorder, first_episodes_only=True)
@@ -111,10 +116,13 @@ def episode_success(frame: pd.DataFrame) -> pd.Series:
     return frame.sort_values("t", kind="stable").groupby("episode").success.last()
 
 
-def write_episodes(directory: Path, agent: Any, cfg: DictConfig, seed: int, n_episodes: int | None = None) -> float:
-    """Evaluate, write ``episodes.parquet`` + ``evaluation.json`` into ``directory``; return the success rate."""
+def write_episodes(
+    directory: Path, agent: Any, cfg: DictConfig, seed: int, n_episodes: int | None = None, zero_shot: bool = False
+) -> float:
+    """Evaluate, write ``episodes.parquet`` + ``evaluation.json`` into ``directory``; return the
+    success rate (``zero_shot``: as ``run_episodes``)."""
     n = int(cfg.task.eval_episodes if n_episodes is None else n_episodes)
-    frame, max_step = run_episodes(agent, cfg, n, seed)
+    frame, max_step = run_episodes(agent, cfg, n, seed, zero_shot)
     success = float(episode_success(frame).mean()) if n else float("nan")
     atomic_write(directory / "episodes.parquet", lambda f: frame.to_parquet(f, index=False))
     write_json(
@@ -139,16 +147,15 @@ def target_task(overrides: list[str]) -> DictConfig:
         raise ValueError(f"bad target {' '.join(overrides)!r}: {str(error).splitlines()[0]}") from None
 
 
-def check_inputs(agent: Any, cfg: DictConfig) -> None:
-    """A ValueError unless ``cfg``'s task gives observations of the shapes ``agent`` trained on
-    (a task's observation has more layers where its map is larger: Office's 130 values, a room's 26)."""
-    env = make_vector_env(cfg, 1)
+def check_inputs(agent: Any, env: SB3VectorEnv, task_name: str) -> None:
+    """A ValueError unless ``env`` (of task ``task_name``) gives observations of the shapes
+    ``agent`` trained on (a task's observation has more layers where its map is larger:
+    Office's 130 values, a room's 26), before any episode runs."""
     theirs, ours = cast(spaces.Dict, env.observation_space), cast(spaces.Dict, agent.observation_space)
-    env.close()
     for key in ours.spaces:
         if theirs[key].shape != ours[key].shape:
             raise ValueError(
-                f"task {cfg.task.name} gives {key} of shape {theirs[key].shape}, the policy reads {ours[key].shape}"
+                f"task {task_name} gives {key} of shape {theirs[key].shape}, the policy reads {ours[key].shape}"
             )
 
 
@@ -183,10 +190,9 @@ def main(argv: list[str] | None = None) -> int:
         if target:
             cfg = cfg.copy()
             cfg.task = target_task(target)
-            check_inputs(trainer.agent, cfg)
             out = run_dir.path / "transfer" / target_name(cfg.task.name, target)
         episodes = int(settings["episodes"]) if "episodes" in settings else None
-        success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes)
+        success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes, zero_shot=bool(target))
         trainer.close()
         return f"{out}: success rate {success:.3f} over the episodes in {out / 'episodes.parquet'}"
 
