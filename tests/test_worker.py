@@ -23,7 +23,7 @@ from optuna_toy_app import ROOT, sweep_env, worker_command
 from pg_server import BIN_DIRS, free_port, postgres_server
 from process_tree import children, kill_all, wait_gone
 
-from hydra_plugins.octosweep_optuna_sweeper._impl import counted
+from hydra_plugins.octosweep_optuna_sweeper._impl import SKIPPED_ATTR, counted
 from octosweep.storage import open_storage
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -90,8 +90,12 @@ def test_three_workers_run_exactly_n_trials_once_each(tmp_path, storage_url):
     )
     finish(workers)
 
-    trials = load_trials(storage_url)
+    every = load_trials(storage_url)
+    trials = counted(every)
     assert len(trials) == n_trials and all(t.state == TrialState.COMPLETE for t in trials)
+    # A worker that lost the race for the last slot asked one more trial and failed it unrun.
+    skipped = [t for t in every if t.number not in {t.number for t in trials}]
+    assert all(t.state == TrialState.FAIL and SKIPPED_ATTR in t.user_attrs for t in skipped)
     starts = job_starts(record)
     assert [n for n, _ in starts] == sorted(t.number for t in trials)  # every trial ran once, none twice
     assert {pid for _, pid in starts} == {p.pid for p in workers}  # and every worker took part
