@@ -16,7 +16,7 @@ from envs.maps import MapSpec, resolve_map
 from envs.memory import FrameStack
 from envs.options import CollisionMode, GoalFrame, ObservationType, RewardType, choice, names
 from envs.query import CompiledBackend
-from envs.sampling import FreeSpaceSampler, RangeSampler
+from envs.sampling import FreeSpaceSampler, RangeSampler, pulled_goal
 from envs.step import (
     POS,
     STAY,
@@ -59,6 +59,7 @@ class NavigationTask:
         ray_range: float = 4.0,
         components: str = "largest",
         frame_stack: int = 1,
+        goal_scale: float = 1.0,
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -108,8 +109,23 @@ class NavigationTask:
             if all(auto)
             else RangeSampler(self.world, start_range, goal_range)
         )
+        self.goal_scale = goal_scale
         self.observation_space, self.action_space = self._spaces()
         self._kernel_constants()
+
+    @property
+    def goal_scale(self) -> float:
+        """How far toward its drawn goal an episode's goal lies, in (0, 1]: 1 is the task's
+        goal, less pulls it toward the start (:func:`envs.sampling.pulled_goal`). A goal
+        curriculum raises it between resets; episodes already started keep their goals."""
+        return self._goal_scale
+
+    @goal_scale.setter
+    def goal_scale(self, value: float) -> None:
+        number = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+        if not number or not 0 < value <= 1:
+            raise ValueError(f"goal_scale must be a number in (0, 1], got {value!r}")
+        self._goal_scale = float(value)
 
     def _spaces(self) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
         low, high = self.world.bounds / self.max_step_size
@@ -182,6 +198,8 @@ class NavigationTask:
     def reset_agent(self, state: np.ndarray, i: int, rng: np.random.Generator) -> None:
         """Start a new episode for agent i: start, goal and the frozen desired goal."""
         start, goal = self.sampler.sample(rng)
+        if self._goal_scale < 1.0:
+            goal = pulled_goal(self.world, start, goal, self._goal_scale)
         start_episode(state, i, start, goal, self._consts)
 
     def _outputs(self, n: int, squeeze: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

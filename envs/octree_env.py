@@ -43,6 +43,7 @@ class OctreeEnv(gym.Env):
         ray_range: float = 4.0,
         components: str = "largest",
         frame_stack: int = 1,
+        goal_scale: float = 1.0,
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -63,6 +64,7 @@ class OctreeEnv(gym.Env):
             ray_range,
             components,
             frame_stack,
+            goal_scale,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space

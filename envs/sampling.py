@@ -1,5 +1,6 @@
 """Where episodes start and end: uniform boxes checked for free space, or pairs drawn
-from the free, connected space of a map ("auto").
+from the free, connected space of a map ("auto"); and goals pulled toward their start, for
+a goal curriculum (:func:`pulled_goal`).
 """
 
 from __future__ import annotations
@@ -42,6 +43,24 @@ def checked_range(value: Any, name: str, world: OctreeWorld) -> np.ndarray:
             f"move {name} into free space, or use 'auto' ranges"
         )
     return array
+
+
+def pulled_goal(world: OctreeWorld, start: np.ndarray, goal: np.ndarray, scale: float) -> np.ndarray:
+    """The goal ``scale`` of the way from ``start`` to ``goal``: ``start + scale (goal - start)``
+    where that point is free and known, else the free point of the segment nearest to it
+    (points at most a voxel apart; ties go to the start's side). The start is free, so one
+    always exists. No random draw: an episode's start and its task goal stay those of
+    ``scale`` 1, which is ``goal`` itself."""
+    if scale >= 1.0:
+        return goal
+    target = start + scale * (goal - start)
+    if world.is_free(target)[0]:
+        return target
+    points = max(2, int(np.ceil(_distance(goal, start) / world.voxel_size)) + 1)
+    fractions = np.linspace(0.0, 1.0, points)
+    free = world.is_free(start + fractions[:, None] * (goal - start))
+    fractions = np.where(free, fractions, np.inf)
+    return start + fractions[np.argmin(np.abs(fractions - scale))] * (goal - start)
 
 
 class RangeSampler:

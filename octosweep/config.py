@@ -201,6 +201,22 @@ class ObjectiveConfig:
 
 
 @dataclass
+class CurriculumConfig:
+    """A goal curriculum (docs/environments.md, Goal curriculum): training episodes' goals
+    pulled toward their start (the env's ``goal_scale``), pushed out as the agent reaches
+    them. Test episodes keep the task's goals, so test success, time to solve and the stop
+    rule measure the task itself."""
+
+    # The first epoch's goal_scale, in (0, 1]; null: no curriculum (every goal the task's).
+    goal_scale: Optional[float] = None
+    # After each epoch trained below 1, n_test_rollouts more deterministic episodes at its
+    # goal_scale (the curriculum test); where their success reaches `success`, the next
+    # epoch's goal_scale is `step` higher (at most 1).
+    step: float = 0.25
+    success: float = 0.8
+
+
+@dataclass
 class StopConfig:
     """Stop a run once solved: test success >= threshold for patience epochs in a row."""
 
@@ -279,6 +295,7 @@ class Config:
     backend: BackendName = BackendName.compiled
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     stop: StopConfig = field(default_factory=StopConfig)
     mpi: MPIConfig = field(default_factory=MPIConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -394,6 +411,9 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "protocol.n_test_rollouts": (lambda v: v >= 1, ">= 1"),
     "objective.threshold": (lambda v: 0 <= v <= 1, "in [0, 1]"),
     "objective.unsolved_penalty": (lambda v: v >= 1, ">= 1"),
+    "curriculum.goal_scale": (lambda v: v is None or 0 < v <= 1, "in (0, 1] or null"),
+    "curriculum.step": (lambda v: v > 0, "> 0"),
+    "curriculum.success": (lambda v: 0 <= v <= 1, "in [0, 1]"),
     "stop.threshold": (lambda v: v is None or 0 <= v <= 1, "in [0, 1] or null"),
     "stop.patience": (lambda v: v >= 1, ">= 1"),
     "stop.max_cost": (lambda v: v is None or v > 0, "> 0 or null"),
@@ -411,6 +431,10 @@ def validate(cfg: DictConfig) -> None:
         if not ok(value):
             raise ValueError(f"{key} must be {what}, got {value!r}")
     _validate_episode_end(cfg)
+    if "goal_scale" in cfg.task.kwargs and cfg.curriculum.goal_scale is not None:  # the curriculum sets it
+        raise ValueError(
+            f"task.kwargs.goal_scale must not be set with curriculum.goal_scale, got {cfg.task.kwargs.goal_scale!r}"
+        )
     agent = cfg.agent
     # TQC's target keeps n_quantiles - top_quantiles_to_drop_per_net of each critic's quantiles.
     if plain(agent.algo) == Algo.tqc.value and agent.top_quantiles_to_drop_per_net >= agent.n_quantiles:

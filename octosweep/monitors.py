@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -57,7 +58,11 @@ class EpochLog(Monitor):
 
     def epoch_done(self, record: EpochRecord) -> None:
         self.epoch = record.epoch
-        log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
+        if not math.isnan(record.curriculum_success):  # it trained on a goal curriculum's nearer goals
+            log.info("epoch %d: test success %.3f; training goals at scale %.2f, success there %.3f", record.epoch,
+                     record.test_success, record.goal_scale, record.curriculum_success)  # fmt: skip
+        else:
+            log.info("epoch %d: test success %.3f", record.epoch, record.test_success)
 
     def close(self, reason: StopReason | None) -> None:
         stop = self.cfg.stop

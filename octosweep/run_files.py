@@ -29,6 +29,10 @@ class EpochRecord:
     # CPU seconds, summed over ranks: the cost of the run alone, where wall seconds also
     # count whatever else the machine was doing.
     cpu_s: float
+    # The goal curriculum (octosweep.config.CurriculumConfig): the epoch's training goal_scale
+    # and its curriculum test's success (NaN where it trained at 1: no curriculum test).
+    goal_scale: float = 1.0
+    curriculum_success: float = float("nan")
 
 
 PROGRESS_COLUMNS = [f.name for f in fields(EpochRecord)]

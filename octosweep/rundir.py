@@ -92,7 +92,9 @@ class RunDir:
         if not self.progress_csv.exists():
             return []
         frame = pd.read_csv(self.progress_csv)
-        return [EpochRecord(**row) for row in frame[PROGRESS_COLUMNS].to_dict("records")]
+        # A column added since the file was written takes its default: what that run did.
+        columns = [c for c in PROGRESS_COLUMNS if c in frame.columns]
+        return [EpochRecord(**row) for row in frame[columns].to_dict("records")]
 
     def write_progress(self, records: list[EpochRecord]) -> None:
         """progress.csv of these epochs."""

@@ -14,6 +14,7 @@ import torch as th
 TEST_STREAM = 1 << 20
 SEED_STREAM = 1 << 21
 EVAL_STREAM = 1 << 22
+CURRICULUM_STREAM = 1 << 23  # the curriculum test's resets (octosweep.trainer)
 
 
 def stream_seed(seed: int, *stream: int) -> int:

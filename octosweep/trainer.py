@@ -5,9 +5,11 @@ octosweep.config.cycles_per_epoch); a cycle collects ``rollouts_per_cycle`` epis
 (``rollout_share`` of them) with exploration (from a fresh reset, all stepped as one batch), stores them in the HER
 replay buffer, runs ``n_batches`` gradient steps and Polyak-averages the targets once. At the
 end of an epoch ``n_test_rollouts`` deterministic episodes give the test success rate
-(averaged over ranks). A run is a loop of epochs that can stop after any cycle of them
-(checkpoint: :meth:`Trainer.state_dict`, the replay buffer and the generators' states
-included) and continue later from exactly that state.
+(averaged over ranks). With a goal curriculum (``curriculum.goal_scale``) the training
+goals are pulled toward their start, and as many episodes more at that scale decide whether
+the next epoch's goals lie farther out. A run is a loop of epochs that can stop after any
+cycle of them (checkpoint: :meth:`Trainer.state_dict`, the replay buffer and the generators'
+states included) and continue later from exactly that state.
 
 The parts, each a module of its own: the rollouts (octosweep/rollout.py: :func:`run_rollout`,
 the recorders, exploration), the agent (octosweep/agents.py), the replay buffer
@@ -36,7 +38,14 @@ from octosweep.replay import NStepHerReplayBuffer
 from octosweep.rollout import Exploration, ReplayRecorder, RolloutResult, StepRecorder, run_rollout
 from octosweep.run_files import EpochRecord
 from octosweep.rundir import RunDir
-from octosweep.seeding import SEED_STREAM, TEST_STREAM, generator_states, restore_generators, stream_seed
+from octosweep.seeding import (
+    CURRICULUM_STREAM,
+    SEED_STREAM,
+    TEST_STREAM,
+    generator_states,
+    restore_generators,
+    stream_seed,
+)
 from octosweep.training_state import agent_state, load_agent_state, load_normalizer_state, normalizer_state
 
 # Re-exported: octosweep.evaluate, the app and tests step their rollouts through these names.
@@ -52,10 +61,21 @@ class EpochTally:
     stats: list[UpdateStats] = field(default_factory=list)
 
     def record(
-        self, comm: Comm, test: RolloutResult, *, epoch: int, env_steps: int, updates: int, wall_s: float, cpu_s: float
+        self,
+        comm: Comm,
+        test: RolloutResult,
+        *,
+        epoch: int,
+        env_steps: int,
+        updates: int,
+        wall_s: float,
+        cpu_s: float,
+        goal_scale: float = 1.0,
+        curriculum_test: RolloutResult | None = None,
     ) -> EpochRecord:
-        """The finished epoch's progress row, with its ``test`` rollouts; every rank calls
-        this together (success rates are averaged, env steps and CPU seconds summed)."""
+        """The finished epoch's progress row, with its ``test`` rollouts (and, where it
+        trained at a goal_scale below 1, its ``curriculum_test``); every rank calls this
+        together (success rates are averaged, env steps and CPU seconds summed)."""
         stats = self.stats
         return EpochRecord(
             epoch=epoch,
@@ -69,6 +89,8 @@ class EpochTally:
             mean_q=_mean([s.mean_q for s in stats]),
             wall_s=round(wall_s, 3),
             cpu_s=round(float(comm.allreduce_sum(np.array([cpu_s]))[0]), 3),
+            goal_scale=goal_scale,
+            curriculum_success=float("nan") if curriculum_test is None else comm.mean(_mean(curriculum_test.successes)),
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -118,6 +140,10 @@ class Trainer:
         )
         self.agent: HerAgent = make_agent(cfg, self.train_env, self.normalizer, comm, seed)
         self.exploration = Exploration(agent.noise_eps, agent.random_eps, np.random.default_rng(seed))
+        self.curriculum = cfg.curriculum if cfg.curriculum.goal_scale is not None else None
+        # The training goals' scale (the env's goal_scale): the curriculum's, else the task's own.
+        task = self.train_env.octree.task
+        self.goal_scale = task.goal_scale if self.curriculum is None else float(self.curriculum.goal_scale)
         self.epoch = 0
         self.cycle = 0  # of the epoch in progress, done
         self.tally = EpochTally()  # what the epoch in progress's progress row will average
@@ -174,6 +200,10 @@ class Trainer:
             self._seed_epoch()
             self.tally = EpochTally()
         protocol = self.cfg.protocol
+        scale = self.goal_scale
+        if self.curriculum is not None:
+            self.train_env.octree.task.goal_scale = scale
+        curriculum_test = None
         try:
             while self.cycle < self.n_cycles:
                 result = self.rollout(self.train_env, stream_seed(self.seed, self.epoch, self.cycle), train=True)
@@ -186,6 +216,8 @@ class Trainer:
                 if self.cycle < self.n_cycles and stop is not None and stop():
                     return None
             test = self.rollout(self.test_env, stream_seed(self.seed, self.epoch, TEST_STREAM), train=False)
+            if self.curriculum is not None and scale < 1.0:
+                curriculum_test = self._curriculum_test(scale)
         finally:
             self.wall_s += time.perf_counter() - start
             self.cpu_s += time.process_time() - cpu_start
@@ -199,9 +231,23 @@ class Trainer:
             updates=self.updates,
             wall_s=self.wall_s,
             cpu_s=self.cpu_s,
+            goal_scale=scale,
+            curriculum_test=curriculum_test,
         )
+        if self.curriculum is not None and record.curriculum_success >= self.curriculum.success:
+            self.goal_scale = min(1.0, scale + self.curriculum.step)
         self.records.append(record)
         return record
+
+    def _curriculum_test(self, scale: float) -> RolloutResult:
+        """The test episodes again, their goals pulled to ``scale`` (a stream of resets of its
+        own), then the test env back at the task's goals."""
+        task = self.test_env.octree.task
+        task.goal_scale = scale
+        try:
+            return self.rollout(self.test_env, stream_seed(self.seed, self.epoch, CURRICULUM_STREAM), train=False)
+        finally:
+            task.goal_scale = 1.0
 
     def _seed_epoch(self) -> None:
         """Every generator the epoch draws from (exploration, replay sampling, torch) starts
@@ -248,6 +294,7 @@ class Trainer:
             "updates": self.updates,
             "wall_s": self.wall_s,
             "cpu_s": self.cpu_s,
+            "goal_scale": self.goal_scale,
             "records": [vars(r) for r in self.records],
             **agent_state(self.agent),  # parameters, torch_variables
             "normalizer": normalizer_state(self.normalizer),
@@ -263,6 +310,7 @@ class Trainer:
         self.epoch, self.cycle = state["epoch"], state["cycle"]
         self.env_steps, self.wall_s = state["env_steps"], state["wall_s"]
         self.cpu_s = state["cpu_s"]
+        self.goal_scale = state.get("goal_scale", 1.0)  # checkpoints from before the curriculum: 1
         self.updates = state["updates"]
         self.records = [EpochRecord(**r) for r in state["records"]]
         load_agent_state(self.agent, state)

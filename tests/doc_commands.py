@@ -56,7 +56,14 @@ TINY = [
 TINY_SEARCH = ["hydra.sweeper.n_trials=2"]
 TINY_GRID = {
     name: ["hydra.sweeper.params.seed=0"]
-    for name in ("thesis_repro", "repro", "time_to_solve", "random_direction_counting", "collision_modes")
+    for name in (
+        "thesis_repro",
+        "repro",
+        "time_to_solve",
+        "random_direction_counting",
+        "collision_modes",
+        "goal_curriculum",
+    )
 }
 PG_EXAMPLE_URL = "postgresql+psycopg2://user@host/db"
 # Commands shown but not run here: (pattern, reason).

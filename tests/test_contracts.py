@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import fields
 from pathlib import Path
@@ -11,6 +12,7 @@ import pytest
 
 from analysis.load import EPISODE_REQUIRED, PROGRESS_REQUIRED, RESULT_COLUMNS, SOLVED_COLUMNS
 from octosweep.run_files import EPISODE_COLUMNS, PROGRESS_COLUMNS, RESULT_FIELDS, SOLVED_FIELDS, RunResult
+from octosweep.rundir import RunDir
 
 CONTRACTS = Path(__file__).resolve().parents[1] / "docs" / "CONTRACTS.md"
 
@@ -59,3 +61,10 @@ def test_the_identity_file_holds_what_contracts_lists(tmp_path):
 
     run_job(tmp_path, *TINY, "epochs=1", "evaluate=false")
     assert list(json.loads((tmp_path / "identity.json").read_text())) == sorted(documented("identity.json"))
+
+
+def test_a_progress_csv_from_before_a_column_reads_as_its_default(tmp_path):
+    old = [c for c in PROGRESS_COLUMNS if c not in ("goal_scale", "curriculum_success")]
+    (tmp_path / "progress.csv").write_text(",".join(old) + "\n" + ",".join(["1"] * len(old)) + "\n")
+    (record,) = RunDir(tmp_path).records()
+    assert record.epoch == 1 and record.goal_scale == 1.0 and math.isnan(record.curriculum_success)

@@ -1,5 +1,6 @@
 """'auto' start and goal: drawn from the largest face-connected free component, labelled from
-the tree's own free nodes (envs/freespace.py), on small OctoMap trees built here."""
+the tree's own free nodes (envs/freespace.py), on small OctoMap trees built here; and goals
+pulled toward their start (goal_scale, a goal curriculum's lever)."""
 
 import itertools
 from collections import deque
@@ -182,6 +183,36 @@ def test_mostly_unknown_bounding_box_works_at_native_depth():
     assert "\n" not in str(info.value)
     # An explicit range is checked against the free nodes, whatever its volume.
     envs.OctreeEnv(map=tree, start_range=[[0.1, 0.1, 0.1], [1.9, 0.9, 0.9]], goal_range=[300.5, 300.5, 1.5])
+
+
+def test_a_pulled_goal_lies_on_the_segment_in_free_space_nearest_its_scale():
+    """Across the two rooms the segment from a start in A to a goal in B, 5 m long, crosses
+    the wall (x in [4, 5)) beside the door: a scale that falls in the wall gives the nearest
+    free point of the segment (points a voxel apart: the last before the wall at a fraction
+    of 0.35, the first after it at 0.6)."""
+    start, goal = np.array([2.125, 2.375, 1.875]), np.array([7.125, 2.375, 1.875])  # voxel centres, y beside the door
+    env = envs.OctreeEnv(map=TWO_ROOMS, start_range=start, goal_range=goal)
+    for scale, expected_x in [(1.0, 7.125), (0.25, 3.375), (0.4, 3.875), (0.45, 3.875), (0.5, 5.125), (0.6, 5.125)]:
+        env.task.goal_scale = scale
+        env.reset(seed=0)
+        np.testing.assert_allclose(env.goal, [expected_x, 2.375, 1.875], atol=1e-9)
+        assert env.is_free(env.goal[None])[0]
+
+
+def test_goal_scale_keeps_the_draws_and_is_checked():
+    """Pulling the goal draws nothing: a seed gives the same start at every scale, and the
+    same goal at scale 1 as an env without it; a scale outside (0, 1] is refused."""
+    kwargs = {"map": TWO_ROOMS, "start_range": "auto", "goal_range": "auto", "min_distance": 4.0}
+    plain, near = envs.OctreeEnv(**kwargs), envs.OctreeEnv(**kwargs, goal_scale=0.5)
+    for seed in range(5):
+        plain.reset(seed=seed)
+        near.reset(seed=seed)
+        np.testing.assert_array_equal(plain.position, near.position)
+        assert np.linalg.norm(near.goal - near.position) < np.linalg.norm(plain.goal - plain.position)
+        assert near.is_free(near.goal[None])[0]
+    for bad in (0, 1.5, -0.1, True, "0.5"):
+        with pytest.raises(ValueError, match="goal_scale must be a number in \\(0, 1\\]"):
+            near.task.goal_scale = bad
 
 
 @pytest.mark.parametrize(

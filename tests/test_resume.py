@@ -7,6 +7,8 @@ and kills one; these cover the points inside and between epochs, for every agent
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import signal
 from pathlib import Path
 
@@ -104,6 +106,23 @@ def test_a_run_stopped_twice_resumes_as_if_never_stopped(tmp_path, tmp_path_fact
     pd.testing.assert_frame_equal(progress(run_dir), uninterrupted(tmp_path_factory))
 
 
+# The scale rises after every epoch (success 0): each epoch trains at another one.
+CURRICULUM = ["curriculum.goal_scale=0.25", "curriculum.success=0"]
+
+
+def test_a_run_on_a_goal_curriculum_resumes_as_if_never_stopped(tmp_path, tmp_path_factory, monkeypatch):
+    run_dir = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        signal_after_rollouts(patch, 5)  # inside the second epoch, trained at the second scale
+        with pytest.raises(SystemExit):
+            run_job(run_dir, *RUN, *CURRICULUM)
+    assert point_of(read_checkpoint(RunDir(run_dir).checkpoint)) == (1, 2)
+    run_job(run_dir, *RUN, *CURRICULUM)
+    resumed = progress(run_dir)
+    pd.testing.assert_frame_equal(resumed, uninterrupted(tmp_path_factory, *CURRICULUM))
+    assert resumed.goal_scale.tolist() == [0.25, 0.5, 0.75] and resumed.curriculum_success.notna().all()
+
+
 # 9 buffer rows (2 envs): each epoch adds 6, so the buffer wraps in the second, and an odd
 # size leaves old episodes cut in two by the newest rows, whose lengths SB3 then zeroes.
 WRAPPING = ["agent.buffer_size=18", "epochs=5"]
@@ -160,7 +179,8 @@ def test_the_epoch_so_far_is_checkpointed_and_averaged_into_its_row():
     tally = EpochTally.from_state_dict(EpochTally([1.0, 0.0, 1.0, 1.0], stats).state_dict())  # a resume's
     test = RolloutResult(successes=[1.0, 0.0], returns=[-1.0, -3.0])
     record = tally.record(LocalComm(), test, epoch=2, env_steps=40, updates=8, wall_s=1.23456, cpu_s=2.0)
-    assert record == EpochRecord(
+    assert record.goal_scale == 1.0 and math.isnan(record.curriculum_success)  # no curriculum test
+    assert dataclasses.replace(record, curriculum_success=None) == EpochRecord(
         epoch=2,
         env_steps=40,
         updates=8,
@@ -172,4 +192,5 @@ def test_the_epoch_so_far_is_checkpointed_and_averaged_into_its_row():
         mean_q=-1.5,
         wall_s=1.235,
         cpu_s=2.0,
+        curriculum_success=None,  # NaN, which equals nothing
     )

@@ -138,6 +138,8 @@ def test_other_agents_train(tmp_path, tiny, agent):
         ("goal_frame=egocentric", "goal_frame"),
         ("collision=bounce", "collision"),
         ("agent.goal_selection=nearest", "goal_selection"),
+        ("curriculum.goal_scale=0", "curriculum.goal_scale must be in (0, 1] or null"),
+        ("+task.kwargs.goal_scale=0.5 curriculum.goal_scale=0.25", "task.kwargs.goal_scale must not be set"),
         ("agent.actor_lr=-1", "agent.actor_lr must be > 0"),
         ("epochs=0", "epochs must be >= 1"),
         ("agent.polyak=1.5", "agent.polyak must be in [0, 1)"),
@@ -146,7 +148,7 @@ def test_other_agents_train(tmp_path, tiny, agent):
     ],
 )
 def test_bad_values_get_one_line_errors(tmp_path, capsys, override, message):
-    code, stderr = run_command(capsys, "task=random_direction", override, f"hydra.run.dir={tmp_path}")
+    code, stderr = run_command(capsys, "task=random_direction", *override.split(), f"hydra.run.dir={tmp_path}")
     assert code != 0
     assert message in stderr
     assert "Traceback" not in stderr
