@@ -334,11 +334,14 @@ def differing_keys(runs: pd.DataFrame, keys: Sequence[str]) -> list[str]:
     """The keys among ``keys`` whose values are not all equal across ``runs``."""
     # A key that one run's config has as null and another's lacks (a key since removed) is
     # the same null in both.
-    return [k for k in keys if k in runs.columns and _as_text(runs[k]).nunique() > 1]
+    return [k for k in keys if k in runs.columns and as_text(runs[k]).nunique() > 1]
 
 
-def _as_text(values: pd.Series) -> pd.Series:
-    return values.astype(object).where(values.notna(), None).astype(str)
+def as_text(values: pd.Series) -> pd.Series:
+    """Config values as a user writes them in an override: a missing one is ``null``."""
+    # map(str), not astype(str): pandas 3's string dtype turns None back into a missing value,
+    # which nunique skips, so a key null in some runs and set in others would not differ.
+    return values.astype(object).where(values.notna(), "null").map(str)
 
 
 def variant_keys(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> list[str]:
@@ -368,7 +371,7 @@ def assign_variants(
     keys = list(by) if by is not None else variant_keys(runs, config_keys)
     if unknown := [k for k in keys if k not in runs.columns]:
         raise AnalysisError(f"unknown variant key(s): {', '.join(unknown)}")
-    labels = runs[keys].astype(str).agg(" / ".join, axis=1) if keys else pd.Series("all", index=runs.index)
+    labels = runs[keys].apply(as_text).agg(" / ".join, axis=1) if keys else pd.Series("all", index=runs.index)
     if "tuned" in runs.columns:  # a preset with a conf/tuned/ file for some of its tasks says so
         tuned = set(labels[runs["tuned"].notna()])
         labels = labels.where(~labels.isin(tuned), labels + " +tuned")

@@ -29,7 +29,7 @@ from analysis.cli import run_command
 from analysis.curves import plot_success_curves, success_curves
 from analysis.env import make_eval_env
 from analysis.figures import figure_png
-from analysis.load import AnalysisError, load_runs, variant_keys
+from analysis.load import AnalysisError, as_text, load_runs, variant_keys
 from analysis.metrics import aggregate_metrics, plot_step_metrics
 from analysis.octree_plot import env_occupancy, plot_octree_episode
 from analysis.prepare import evaluation_steps, first_episode, short_episodes
@@ -68,7 +68,7 @@ def with_cells(runs: pd.DataFrame, config_keys: Sequence[str] = ()) -> pd.DataFr
         variant = runs["goal_frame"].astype(str)
         order = [runs["goal_frame"].map({f: i for i, f in enumerate(GOAL_FRAMES)}).fillna(len(GOAL_FRAMES))]
     else:
-        variant = runs[keys].astype(str).apply(lambda row: ", ".join(f"{k}={v}" for k, v in row.items()), axis=1)
+        variant = runs[keys].apply(as_text).apply(lambda row: ", ".join(f"{k}={v}" for k, v in row.items()), axis=1)
         order = [_sortable(runs[k]) for k in keys]
     rank = runs["task"].map({t: i for i, t in enumerate(TASK_ORDER)}).fillna(len(TASK_ORDER))
     by_variant = {f"_v{i}": o for i, o in enumerate(order)}

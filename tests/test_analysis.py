@@ -250,6 +250,20 @@ def test_a_key_added_since_a_run_takes_its_default(tmp_path: Path) -> None:
     assert variant["old0"] == variant["new1"] == "her_ddpg" and variant["short0"] == "her_fast"
 
 
+def test_a_key_null_in_some_runs_and_set_in_others_is_a_variant(tmp_path: Path) -> None:
+    # curriculum.goal_scale: null (off) beside 0.25, as a sweep `curriculum.goal_scale=null,0.25` leaves them.
+    root = tmp_path / "sweep"
+    for seed in range(2):
+        for name, scale in (("off", None), ("on", 0.25)):
+            run = write_run(root / f"{name}{seed}", [0.0], seed=seed, agent="her_fast")
+            config = yaml.safe_load((run / "config.yaml").read_text())
+            config["curriculum"] = {"goal_scale": scale}
+            (run / "config.yaml").write_text(yaml.safe_dump(config))
+    runset = load_runs([root])
+    variant = assign_variants(runset.runs, config_keys=runset.config_keys).set_index("run")["variant"]
+    assert variant["off0"] == variant["off1"] == "null" and variant["on0"] == variant["on1"] == "0.25"
+
+
 def test_load_globs_and_several_roots(sweep: Path, tmp_path: Path) -> None:
     other = tmp_path / "other"
     write_run(other, [0.5], seed=7)
