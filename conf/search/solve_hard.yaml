@@ -62,7 +62,9 @@ hydra:
       baselines:
         her_ddpg: [agent=her_ddpg]
         her_fast: [agent=her_fast]
-      # Room for her_ddpg to solve, and no cut relative to the search's best.
-      overrides: [stop.max_cost=3000, stop.beat_best=null]
+      # Room for her_ddpg to solve (it needs about 160 CPU seconds on WallFar and 350 on Office,
+      # docs/results/time_to_solve), and no cut relative to the search's best. Not more: an
+      # incumbent that never solves costs this on each of its 20 runs.
+      overrides: [stop.max_cost=1000, stop.beat_best=null]
       baselines_dir: multirun/solve_hard_baselines
       max_parallel: 2
