@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import logging
-import math
 import sys
 from pathlib import Path
 
@@ -58,7 +57,7 @@ class EpochLog(Monitor):
 
     def epoch_done(self, record: EpochRecord) -> None:
         self.epoch = record.epoch
-        if not math.isnan(record.curriculum_success):  # it trained on a goal curriculum's nearer goals
+        if record.curriculum_success is not None:  # it trained on a goal curriculum's nearer goals
             log.info("epoch %d: test success %.3f; training goals at scale %.2f, success there %.3f", record.epoch,
                      record.test_success, record.goal_scale, record.curriculum_success)  # fmt: skip
         else:

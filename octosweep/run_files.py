@@ -30,9 +30,9 @@ class EpochRecord:
     # count whatever else the machine was doing.
     cpu_s: float
     # The goal curriculum (octosweep.config.CurriculumConfig): the epoch's training goal_scale
-    # and its curriculum test's success (NaN where it trained at 1: no curriculum test).
+    # and its curriculum test's success (None, an empty cell, where it trained at 1: no test).
     goal_scale: float = 1.0
-    curriculum_success: float = float("nan")
+    curriculum_success: float | None = None
 
 
 PROGRESS_COLUMNS = [f.name for f in fields(EpochRecord)]

@@ -93,8 +93,11 @@ class RunDir:
             return []
         frame = pd.read_csv(self.progress_csv)
         # A column added since the file was written takes its default: what that run did.
-        columns = [c for c in PROGRESS_COLUMNS if c in frame.columns]
-        return [EpochRecord(**row) for row in frame[columns].to_dict("records")]
+        frame = frame[[c for c in PROGRESS_COLUMNS if c in frame.columns]]
+        if "curriculum_success" in frame.columns:  # an empty cell is the record's None, not NaN
+            frame = frame.astype({"curriculum_success": object})
+            frame["curriculum_success"] = frame["curriculum_success"].where(frame["curriculum_success"].notna(), None)
+        return [EpochRecord(**row) for row in frame.to_dict("records")]
 
     def write_progress(self, records: list[EpochRecord]) -> None:
         """progress.csv of these epochs."""

@@ -90,7 +90,7 @@ class EpochTally:
             wall_s=round(wall_s, 3),
             cpu_s=round(float(comm.allreduce_sum(np.array([cpu_s]))[0]), 3),
             goal_scale=goal_scale,
-            curriculum_success=float("nan") if curriculum_test is None else comm.mean(_mean(curriculum_test.successes)),
+            curriculum_success=None if curriculum_test is None else comm.mean(_mean(curriculum_test.successes)),
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -234,7 +234,8 @@ class Trainer:
             goal_scale=scale,
             curriculum_test=curriculum_test,
         )
-        if self.curriculum is not None and record.curriculum_success >= self.curriculum.success:
+        success = record.curriculum_success
+        if self.curriculum is not None and success is not None and success >= self.curriculum.success:
             self.goal_scale = min(1.0, scale + self.curriculum.step)
         self.records.append(record)
         return record

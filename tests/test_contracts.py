@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import re
 from dataclasses import fields
 from pathlib import Path
@@ -67,4 +66,4 @@ def test_a_progress_csv_from_before_a_column_reads_as_its_default(tmp_path):
     old = [c for c in PROGRESS_COLUMNS if c not in ("goal_scale", "curriculum_success")]
     (tmp_path / "progress.csv").write_text(",".join(old) + "\n" + ",".join(["1"] * len(old)) + "\n")
     (record,) = RunDir(tmp_path).records()
-    assert record.epoch == 1 and record.goal_scale == 1.0 and math.isnan(record.curriculum_success)
+    assert record.epoch == 1 and record.goal_scale == 1.0 and record.curriculum_success is None

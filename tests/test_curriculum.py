@@ -3,8 +3,6 @@ test episodes on the task's own goals, and the scale raised by the curriculum's 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from conftest import TINY
 
@@ -39,7 +37,7 @@ def test_training_goals_are_pulled_and_test_goals_are_the_tasks(monkeypatch):
 
     # success 0 raises the scale after every epoch trained below 1: 0.25, 0.75, then 1 (capped).
     assert [r.goal_scale for r in records] == [0.25, 0.75, 1.0]
-    assert all(0 <= r.curriculum_success <= 1 for r in records[:2]) and math.isnan(records[2].curriculum_success)
+    assert all(0 <= r.curriculum_success <= 1 for r in records[:2]) and records[2].curriculum_success is None
     # Each epoch: 2 training cycles, the test, then (below 1) the curriculum test at the epoch's scale.
     pulled = {scale: START + scale * (GOAL - START) for scale in (0.25, 0.75)}
     expected = [(True, 0.25, pulled[0.25])] * 2 + [(False, 1.0, GOAL), (False, 0.25, pulled[0.25])]

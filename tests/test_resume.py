@@ -7,8 +7,6 @@ and kills one; these cover the points inside and between epochs, for every agent
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import signal
 from pathlib import Path
 
@@ -179,8 +177,7 @@ def test_the_epoch_so_far_is_checkpointed_and_averaged_into_its_row():
     tally = EpochTally.from_state_dict(EpochTally([1.0, 0.0, 1.0, 1.0], stats).state_dict())  # a resume's
     test = RolloutResult(successes=[1.0, 0.0], returns=[-1.0, -3.0])
     record = tally.record(LocalComm(), test, epoch=2, env_steps=40, updates=8, wall_s=1.23456, cpu_s=2.0)
-    assert record.goal_scale == 1.0 and math.isnan(record.curriculum_success)  # no curriculum test
-    assert dataclasses.replace(record, curriculum_success=None) == EpochRecord(
+    assert record == EpochRecord(
         epoch=2,
         env_steps=40,
         updates=8,
@@ -192,5 +189,5 @@ def test_the_epoch_so_far_is_checkpointed_and_averaged_into_its_row():
         mean_q=-1.5,
         wall_s=1.235,
         cpu_s=2.0,
-        curriculum_success=None,  # NaN, which equals nothing
     )
+    assert record.goal_scale == 1.0 and record.curriculum_success is None  # no curriculum test
