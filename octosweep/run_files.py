@@ -36,6 +36,8 @@ class EpochRecord:
 
 
 PROGRESS_COLUMNS = [f.name for f in fields(EpochRecord)]
+# The columns whose missing value is None (an empty cell in the file), not NaN.
+PROGRESS_OPTIONAL = [f.name for f in fields(EpochRecord) if f.default is None]
 
 # The columns of ``episodes.parquet``, in order: one row per evaluation step.
 EPISODE_COLUMNS = ("episode", "t", "x", "y", "z", "ax", "ay", "az", "goal_x", "goal_y", "goal_z",

@@ -30,7 +30,7 @@ from octosweep.checkpoint_set import CheckpointSet
 from octosweep.distributed import Comm, LocalComm
 from octosweep.files import write_text
 from octosweep.lock import RunDirInUse
-from octosweep.run_files import PROGRESS_COLUMNS, EpochRecord
+from octosweep.run_files import PROGRESS_COLUMNS, PROGRESS_OPTIONAL, EpochRecord
 
 # Re-exported: the names octosweep.rundir has always given its users.
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "RunDir", "RunDirInUse", "point_of", "read_checkpoint"]
@@ -94,9 +94,8 @@ class RunDir:
         frame = pd.read_csv(self.progress_csv)
         # A column added since the file was written takes its default: what that run did.
         frame = frame[[c for c in PROGRESS_COLUMNS if c in frame.columns]]
-        if "curriculum_success" in frame.columns:  # an empty cell is the record's None, not NaN
-            frame = frame.astype({"curriculum_success": object})
-            frame["curriculum_success"] = frame["curriculum_success"].where(frame["curriculum_success"].notna(), None)
+        for column in (c for c in PROGRESS_OPTIONAL if c in frame.columns):  # an empty cell is None
+            frame[column] = frame[column].astype(object).where(frame[column].notna(), None)
         return [EpochRecord(**row) for row in frame.to_dict("records")]
 
     def write_progress(self, records: list[EpochRecord]) -> None:

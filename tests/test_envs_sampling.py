@@ -210,6 +210,10 @@ def test_goal_scale_keeps_the_draws_and_is_checked():
         np.testing.assert_array_equal(plain.position, near.position)
         assert np.linalg.norm(near.goal - near.position) < np.linalg.norm(plain.goal - plain.position)
         assert near.is_free(near.goal[None])[0]
+        near.task.goal_scale = 1.0
+        near.reset(seed=seed)
+        np.testing.assert_array_equal(near.goal, plain.goal)
+        near.task.goal_scale = 0.5
     for bad in (0, 1.5, -0.1, True, "0.5"):
         with pytest.raises(ValueError, match="goal_scale must be a number in \\(0, 1\\]"):
             near.task.goal_scale = bad

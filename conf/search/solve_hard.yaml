@@ -18,14 +18,12 @@ name: solve_hard
 goal_frame: absolute
 epochs: 1000      # the CPU budget ends a run first
 protocol:
-  # Every trial tested after each 400 updates (her_ddpg's 10 cycles of 40), whatever n_batches
-  # it drew: 10 cycles of 160 cost an expensive agent past the pruner's first rung before its
-  # first report.
+  # Every trial tested after each 400 updates (her_ddpg's 10 cycles of 40), whatever n_batches it drew.
   epoch_updates: 400
 stop:
   threshold: 0.9
   patience: 2     # WallFar's test success flips 0 / 1 before it settles
-  max_cost: 300   # CPU seconds a run: her_ddpg solves Office in about 330, her_fast in 120-180
+  max_cost: 300   # CPU seconds a run
   beat_best: 1.5
 objective:
   name: projected_time_to_solve
@@ -62,9 +60,8 @@ hydra:
       baselines:
         her_ddpg: [agent=her_ddpg]
         her_fast: [agent=her_fast]
-      # Room for her_ddpg to solve (it needs about 160 CPU seconds on WallFar and 350 on Office,
-      # docs/results/time_to_solve), and no cut relative to the search's best. Not more: an
-      # incumbent that never solves costs this on each of its 20 runs.
+      # Room for her_ddpg to solve, no cut relative to the search's best (why 1,000:
+      # docs/results/solve_hard/NOTES.md).
       overrides: [stop.max_cost=1000, stop.beat_best=null]
       baselines_dir: multirun/solve_hard_baselines
       max_parallel: 2
