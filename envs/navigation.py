@@ -132,6 +132,8 @@ class NavigationTask:
         extent = high - low
         if self.goal_frame == "absolute":
             achieved = desired = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        elif self.goal_frame == "start":  # offsets from a start inside the map
+            achieved = desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
         else:
             achieved = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
             desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
@@ -188,8 +190,8 @@ class NavigationTask:
         self._scratch = np.empty((11, 3))  # the step kernel's work space (it allocates nothing)
 
     def new_state(self, n: int) -> np.ndarray:
-        """Zeroed state of n agents: (4, n, 3) float64, rows position, goal, frozen goal, last step."""
-        return np.zeros((4, n, 3))
+        """Zeroed state of n agents: (5, n, 3) float64, rows position, goal, frozen goal, last step, start."""
+        return np.zeros((5, n, 3))
 
     def new_results(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Buffers for the step results of n agents: values (2, n) float64 and flags (3, n) bool."""

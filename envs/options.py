@@ -23,11 +23,12 @@ class ObservationType(str, Enum):
 
 
 class GoalFrame(str, Enum):
-    """In this order: their codes in envs.step (THESIS, RELATIVE, ABSOLUTE = 0, 1, 2)."""
+    """In this order: their codes in envs.step (THESIS, RELATIVE, ABSOLUTE, START = 0, 1, 2, 3)."""
 
     thesis = "thesis"
     relative = "relative"
     absolute = "absolute"
+    start = "start"
 
 
 class CollisionMode(str, Enum):
@@ -44,7 +45,7 @@ class BackendName(str, Enum):
 
 
 def names(options: type[Enum]) -> tuple[str, ...]:
-    """The option names of ``options`` in their order: ``("thesis", "relative", "absolute")``."""
+    """The option names of ``options`` in their order: ``("thesis", "relative", "absolute", "start")``."""
     return tuple(str(option.value) for option in options)
 
 

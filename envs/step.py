@@ -9,12 +9,12 @@ around its OctoMap queries (``clip_targets``, ``finish_moves``, ``observation_va
 ``write_goals``). Both backends, and any batch size, therefore compute the same
 numbers with the same floating-point operations.
 
-Agent state is one (4, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
-goal frozen at reset, goal frame ``thesis``) and ``STEP`` (the last step taken, 0 after a
-collision). Per-agent step results are two arrays: ``values`` (2, n) float64 = (reward,
-distance) and ``flags`` (3, n) bool = (terminated, success, collision), whose rows are
-contiguous views; ``terminated`` is a success (unless the task goes on after one) or a
-collision that ends the episode. Actions and the observation outputs (observation (n, m),
+Agent state is one (5, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
+goal frozen at reset, goal frame ``thesis``), ``STEP`` (the last step taken, 0 after a
+collision) and ``ORIGIN`` (where the episode started, goal frame ``start``). Per-agent step
+results are two arrays: ``values`` (2, n) float64 = (reward, distance) and ``flags`` (3, n)
+bool = (terminated, success, collision), whose rows are contiguous views; ``terminated`` is
+a success (unless the task goes on after one) or a collision that ends the episode. Actions and the observation outputs (observation (n, m),
 achieved and desired goal (n, 3)) may come with or without their batch axis (C-contiguous
 either way), so that a single env passes its own (m,) and (3,) arrays.
 """
@@ -28,11 +28,11 @@ import numpy as np
 from envs.query import point_lookup, ray_free_fraction, segment_blocked
 from envs.raycast import box_exit, jit, jit_inline, jit_noalloc
 
-POS, GOAL, FROZEN, STEP = 0, 1, 2, 3
+POS, GOAL, FROZEN, STEP, ORIGIN = 0, 1, 2, 3, 4
 REWARD, DISTANCE = 0, 1
 TERMINATED, SUCCESS, COLLISION = 0, 1, 2
 # Goal frames as kernel codes, in NavigationTask's order.
-THESIS, RELATIVE, ABSOLUTE = 0, 1, 2
+THESIS, RELATIVE, ABSOLUTE, START = 0, 1, 2, 3
 # Collision modes as kernel codes, in envs.options.CollisionMode's order.
 STAY, ADVANCE, SLIDE = 0, 1, 2
 # Observation types as kernel codes, in envs.options.ObservationType's order.
@@ -61,6 +61,9 @@ def _write_goals(
         if frame == ABSOLUTE:
             achieved[i, a] = state[POS, i, a] / step_size
             desired[i, a] = state[GOAL, i, a] / step_size
+        elif frame == START:
+            achieved[i, a] = (state[POS, i, a] - state[ORIGIN, i, a]) / step_size
+            desired[i, a] = (state[GOAL, i, a] - state[ORIGIN, i, a]) / step_size
         else:
             achieved[i, a] = state[STEP, i, a]
             if frame == THESIS:
@@ -88,7 +91,7 @@ def _reward(
     if dense:
         return -distance
     reached = distance <= threshold
-    if frame != ABSOLUTE:
+    if frame == THESIS or frame == RELATIVE:  # their achieved goal is the last step
         reached = reached and (ax != 0.0 or ay != 0.0 or az != 0.0)  # standing still is no step taken
     return 0.0 if reached else -1.0
 
@@ -580,7 +583,7 @@ def write_goals(indices, state, consts, codes, achieved, desired):
 def start_episode(state, i, start, goal, consts):
     """Agent i's state at the start of an episode; the thesis frame's desired goal is frozen here."""
     for a in range(3):
-        state[POS, i, a], state[GOAL, i, a] = start[a], goal[a]
+        state[POS, i, a], state[GOAL, i, a], state[ORIGIN, i, a] = start[a], goal[a], start[a]
         state[FROZEN, i, a] = (goal[a] - start[a]) / consts[_STEP_SIZE]
         state[STEP, i, a] = 0.0
 

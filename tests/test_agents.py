@@ -203,7 +203,9 @@ def test_blind_task_trains():
     assert np.isfinite(trainer.run_epoch().critic_loss)
 
 
-@pytest.mark.parametrize("frame, sees_achieved", [("thesis", False), ("relative", False), ("absolute", True)])
+@pytest.mark.parametrize(
+    "frame, sees_achieved", [("thesis", False), ("relative", False), ("absolute", True), ("start", True)]
+)
 def test_networks_see_the_achieved_goal_only_where_it_is_the_position(frame, sees_achieved):
     trainer = filled(make_trainer(f"goal_frame={frame}"))
     obs = {key: value[:1].copy() for key, value in trainer.train_env.reset().items()}

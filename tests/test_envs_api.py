@@ -54,7 +54,7 @@ def test_check_env_gymnasium_and_sb3(task_id):
     env.close()
 
 
-@pytest.mark.parametrize("goal_frame", ["thesis", "relative", "absolute"])
+@pytest.mark.parametrize("goal_frame", ["thesis", "relative", "absolute", "start"])
 def test_check_env_in_every_goal_frame(goal_frame):
     env = gym.make("octree/EmptyRandomized-v0", goal_frame=goal_frame)
     gym_check_env(env.unwrapped, skip_render_check=True)
@@ -89,7 +89,7 @@ def test_observation_layout_in_empty_room():
 
 
 def test_goal_frames_and_rewards():
-    for frame in ("thesis", "relative", "absolute"):
+    for frame in ("thesis", "relative", "absolute", "start"):
         env = envs.OctreeEnv(**KW, goal_frame=frame)
         obs, _ = env.reset(seed=0)
         mss = env.max_step_size
@@ -101,10 +101,35 @@ def test_goal_frames_and_rewards():
             np.testing.assert_allclose(obs["achieved_goal"], [1, 0, 0])
         elif frame == "relative":
             np.testing.assert_allclose(obs["desired_goal"], (env.goal - env.position) / mss, rtol=1e-6)
+        elif frame == "start":  # from the episode's start, [-7.5, 0, 0]
+            np.testing.assert_allclose(obs["achieved_goal"], [1, 0, 0], rtol=1e-6)
+            np.testing.assert_allclose(obs["desired_goal"], first, rtol=1e-6)
+            np.testing.assert_allclose(first, (env.goal - [-7.5, 0, 0]) / mss, rtol=1e-6)
         else:
             np.testing.assert_allclose(obs["achieved_goal"], env.position / mss, rtol=1e-6)
             np.testing.assert_allclose(obs["desired_goal"], env.goal / mss, rtol=1e-6)
         assert reward == -1.0
+
+
+def test_start_frame_goals_are_the_same_in_every_map_translation():
+    """The start frame sees offsets from the episode's start: the same episode shifted
+    anywhere in the map gives the same goals and rewards, and a later achieved goal taken as
+    the desired one (HER's relabelling) is rewarded where the agent reached it."""
+    traces = []
+    for shift in (0.0, 3.0):
+        env = envs.OctreeEnv(map=ROOM, start_range=[-7.5 + shift, 0, 0], goal_range=[2.5 + shift, 1, 0], goal_frame="start")
+        obs, _ = env.reset(seed=0)
+        trace = [obs]
+        for action in ([1.0, 0, 0], [0.5, 0.2, 0], [1.0, 0, 0]):
+            obs, reward, *_ = env.step(np.array(action))
+            trace.append({**obs, "reward": reward})
+        traces.append(trace)
+    for a, b in zip(*traces, strict=True):
+        for key in ("achieved_goal", "desired_goal"):
+            np.testing.assert_allclose(a[key], b[key], atol=1e-6)
+        assert a.get("reward") == b.get("reward")
+    first, last = traces[0][1]["achieved_goal"], traces[0][-1]["achieved_goal"]
+    assert env.compute_reward(last, last, {}) == 0.0 and env.compute_reward(first, last, {}) == -1.0
 
 
 def test_success_terminates_and_sparse_reward_is_zero():

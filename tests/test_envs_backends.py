@@ -143,6 +143,7 @@ def test_compiled_memory_is_bounded_on_geb079():
         ("octree/Office-v0", "absolute", "stay", "continuous"),
         ("octree/WallNear-v0", "relative", "advance", "raycast"),
         ("octree/Office-v0", "absolute", "slide", "raycast"),
+        ("octree/OfficeRandomized-v0", "start", "slide", "raycast"),
     ],
 )
 def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision, observation_type):
