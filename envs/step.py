@@ -14,9 +14,10 @@ goal frozen at reset, goal frame ``thesis``), ``STEP`` (the last step taken, 0 a
 collision) and ``ORIGIN`` (where the episode started, goal frame ``start``). Per-agent step
 results are two arrays: ``values`` (2, n) float64 = (reward, distance) and ``flags`` (3, n)
 bool = (terminated, success, collision), whose rows are contiguous views; ``terminated`` is
-a success (unless the task goes on after one) or a collision that ends the episode. Actions and the observation outputs (observation (n, m),
-achieved and desired goal (n, 3)) may come with or without their batch axis (C-contiguous
-either way), so that a single env passes its own (m,) and (3,) arrays.
+a success (unless the task goes on after one) or a collision that ends the episode. Actions
+and the observation outputs (observation (n, m), achieved and desired goal (n, 3)) may come
+with or without their batch axis (C-contiguous either way), so that a single env passes its
+own (m,) and (3,) arrays.
 """
 
 from __future__ import annotations

@@ -32,6 +32,7 @@ from octosweep.config import plain, solve_threshold, validate
 from octosweep.distributed import Comm, get_comm, rank_seed
 from octosweep.evaluate import write_episodes
 from octosweep.files import write_json
+from octosweep.fine_tune import start_from
 from octosweep.identity import reconcile
 from octosweep.monitors import monitors
 from octosweep.objective import objective, solved_summary
@@ -99,7 +100,8 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
         th.set_num_threads(cfg.torch_threads)
         set_random_seed(seed)
         trainer = Trainer(cfg, comm, seed)
-        resume(cfg, run_dir, trainer)
+        if not resume(cfg, run_dir, trainer) and cfg.init_from is not None:
+            start_from(trainer, cfg.init_from)
         reporter = open_trial(cfg.trial, run_dir.path) if comm.rank == 0 else None
         if reporter is not None and trainer.records:  # resumed: the trial learns the epochs before
             reporter.publish(trainer.records)
@@ -150,11 +152,13 @@ class Preemption:
         return bool(self.comm.allreduce_sum(np.array([float(self.guard.requested)]))[0])
 
 
-def resume(cfg: DictConfig, run_dir: RunDir, trainer: Trainer) -> None:
-    """Load the run's newest checkpoint set into ``trainer``, if it has one."""
+def resume(cfg: DictConfig, run_dir: RunDir, trainer: Trainer) -> bool:
+    """Load the run's newest checkpoint set into ``trainer``, if it has one (True then)."""
     fall_back = plain(cfg.resume.on_bad_checkpoint) == "previous"
-    if run_dir.resume(trainer.load_state_dict, trainer.comm, fall_back=fall_back):
-        log.info("resuming %s after epoch %d, cycle %d", run_dir.path, trainer.epoch, trainer.cycle)
+    if not run_dir.resume(trainer.load_state_dict, trainer.comm, fall_back=fall_back):
+        return False
+    log.info("resuming %s after epoch %d, cycle %d", run_dir.path, trainer.epoch, trainer.cycle)
+    return True
 
 
 def end_preempted(guard: PreemptionGuard, trainer: Trainer) -> None:

@@ -310,6 +310,9 @@ class Config:
     logger: LoggerName = LoggerName.none
     # The conf/tuned/ file that applied to this agent and task (each sets its own name), or null.
     tuned: Optional[str] = None
+    # A finished run directory whose final policy and normaliser this run starts from
+    # (fine-tuning, octosweep/fine_tune.py); null: fresh networks.
+    init_from: Optional[str] = None
 
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"

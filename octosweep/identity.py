@@ -66,6 +66,16 @@ def training_values(config: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def with_source(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` and, for a fine-tuned run (``init_from``), what its source run is
+    (octosweep.fine_tune.source_values): the run it starts from is part of what it trains."""
+    if values.get("init_from") is None:
+        return values
+    from octosweep.fine_tune import source_values  # it reads run directories, this module records them
+
+    return {**values, **source_values(values["init_from"])}
+
+
 def fingerprint(values: Mapping[str, Any], package_versions: Mapping[str, str]) -> str:
     """A short hash of the training values and the versions that change numbers."""
     text = json.dumps({"config": dict(values), "versions": dict(package_versions)}, sort_keys=True, default=str)
@@ -110,7 +120,7 @@ class RunIdentity:
     def of(cls, cfg: DictConfig) -> RunIdentity:
         """The identity of the run ``cfg`` describes, on this machine's packages and code."""
         config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-        return cls(training_values(config), versions(NUMERIC_PACKAGES), source_commit())  # type: ignore[arg-type]
+        return cls(with_source(training_values(config)), versions(NUMERIC_PACKAGES), source_commit())  # type: ignore[arg-type]
 
     @property
     def fingerprint(self) -> str:
@@ -150,6 +160,7 @@ def read_identity(run_dir: Path) -> tuple[RunIdentity, bool] | None:
     values = training_values({**schema_defaults(), **recorded})
     if identity_file.exists():
         record = json.loads(identity_file.read_text())
+        values.update(record.get("source", {}))  # a fine-tuned run's source, as it was at its start
         return RunIdentity(values, record["versions"], record.get("commit"), record.get("kept_changes", [])), False
     result_file = run_dir / "result.json"
     recorded_versions: dict[str, str] = {}
@@ -171,7 +182,9 @@ def record(run_dir: Path, identity: RunIdentity, cfg: DictConfig) -> None:
 
 
 def _identity_json(identity: RunIdentity) -> dict[str, Any]:
+    source = {key: value for key, value in identity.values.items() if key.startswith("init_from.")}
     return {
+        **({"source": source} if source else {}),
         "fingerprint": identity.fingerprint,
         "versions": identity.versions,
         "commit": identity.commit,
@@ -256,5 +269,5 @@ def changes_since(run_dir: Path, cache: dict[tuple[str, ...], dict[str, Any]] | 
         except Exception as error:  # Hydra's errors have no common base but Exception
             raise ValueError(f"its overrides no longer compose ({str(error).splitlines()[0]})") from None
         cache[key] = training_values(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))  # type: ignore[arg-type]
-    values = {**cache[key], "seed": recorded.values.get("seed")}
+    values = with_source({**cache[key], "seed": recorded.values.get("seed")})
     return RunIdentity(values, versions(NUMERIC_PACKAGES)).changes_from(recorded)

@@ -26,8 +26,22 @@ def load_agent_state(agent: HerAgent, state: dict[str, Any]) -> None:
     """Restore what :func:`agent_state` gave (``state`` may hold more keys); ``ValueError`` or
     ``KeyError`` where it does not fit ``agent``."""
     agent.set_parameters(state["parameters"], exact_match=True, device=agent.device)
+    _load_torch_variables(agent, state["torch_variables"])
+
+
+def load_policy_state(agent: HerAgent, state: dict[str, Any]) -> None:
+    """Restore the policy's networks (and targets) and ``torch_variables`` of what
+    :func:`agent_state` gave, leaving ``agent``'s optimisers as they are (a fine-tune starts
+    its own); ``ValueError`` or ``RuntimeError`` where they do not fit ``agent``."""
+    if "policy" not in state["parameters"]:
+        raise KeyError("the checkpoint holds no policy")
+    agent.set_parameters({"policy": state["parameters"]["policy"]}, exact_match=False, device=agent.device)
+    _load_torch_variables(agent, state["torch_variables"])
+
+
+def _load_torch_variables(agent: HerAgent, variables: dict[str, th.Tensor]) -> None:
     with th.no_grad():  # in place: SAC's entropy optimizer holds log_ent_coef itself
-        for name, value in state["torch_variables"].items():
+        for name, value in variables.items():
             recursive_getattr(agent, name).copy_(value)
 
 

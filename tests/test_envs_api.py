@@ -117,7 +117,8 @@ def test_start_frame_goals_are_the_same_in_every_map_translation():
     the desired one (HER's relabelling) is rewarded where the agent reached it."""
     traces = []
     for shift in (0.0, 3.0):
-        env = envs.OctreeEnv(map=ROOM, start_range=[-7.5 + shift, 0, 0], goal_range=[2.5 + shift, 1, 0], goal_frame="start")
+        start, goal = [-7.5 + shift, 0, 0], [2.5 + shift, 1, 0]
+        env = envs.OctreeEnv(map=ROOM, start_range=start, goal_range=goal, goal_frame="start")
         obs, _ = env.reset(seed=0)
         trace = [obs]
         for action in ([1.0, 0, 0], [0.5, 0.2, 0], [1.0, 0, 0]):
