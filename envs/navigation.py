@@ -19,6 +19,7 @@ from envs.query import CompiledBackend
 from envs.sampling import FreeSpaceSampler, RangeSampler, pulled_goal
 from envs.step import (
     POS,
+    SCALE,
     STAY,
     blocked_moves,
     clip_targets,
@@ -60,6 +61,7 @@ class NavigationTask:
         components: str = "largest",
         frame_stack: int = 1,
         goal_scale: float = 1.0,
+        step_levels: int = 0,
     ) -> None:
         self.reward_type = choice(reward_type, "reward_type", RewardType)
         self.observation_type = choice(observation_type, "observation_type", ObservationType)
@@ -77,7 +79,7 @@ class NavigationTask:
             raise ValueError(f"terminate_on_success must be true or false, got {terminate_on_success!r}")
         self.terminate_on_success = bool(terminate_on_success)
         self.tree: octomap.OcTree = resolve_map(map)
-        self.world = OctreeWorld(self.tree, depth, visual_range, backend)
+        self.world = OctreeWorld(self.tree, depth, visual_range, backend, step_levels)
         if max_step_size is None:
             max_step_size = self.world.voxel_size * ((2 << self.world.visual_range) - 0.5)
         if not np.isfinite(max_step_size) or max_step_size <= 0:
@@ -96,8 +98,9 @@ class NavigationTask:
         if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) or frame_stack < 1:
             raise ValueError(f"frame_stack must be a whole number >= 1 (frames observed), got {frame_stack!r}")
         self.frame_stack = int(frame_stack)
-        # One frame: what the agent sees now; its observation is the last frame_stack of them.
-        self.frame_size = len(self.probes)
+        # One frame: what the agent sees now (and with scale-invariant stepping, 1 / its scale);
+        # its observation is the last frame_stack of them.
+        self.frame_size = len(self.probes) + (self.world.step_levels > 0)
         self.observation_size = self.frame_size * self.frame_stack
         self._memory = FrameStack(self.frame_stack, self.frame_size) if self.frame_stack > 1 else None
         self._frame = np.empty((0, self.frame_size), dtype=np.float32)
@@ -134,8 +137,9 @@ class NavigationTask:
             achieved = desired = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         elif self.goal_frame == "start":  # offsets from a start inside the map
             achieved = desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
-        else:
-            achieved = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        else:  # a step, in max steps: up to the largest scale
+            top = float(2**self.world.step_levels)
+            achieved = gym.spaces.Box(-top, top, (3,), dtype=np.float32)
             desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
         top = self.ray_range if self.observation_type == "raycast" else 1.0
         observation = gym.spaces.Box(0.0, top, (self.observation_size,), dtype=np.float32)
@@ -161,7 +165,10 @@ class NavigationTask:
         )
         if not self._compiled:
             self._consts, self._codes = pack_constants(
-                *task, end_on_success=self.terminate_on_success, collision=self._collision_code
+                *task,
+                end_on_success=self.terminate_on_success,
+                collision=self._collision_code,
+                step_levels=world.step_levels,
             )
             return
         backend = world.backend
@@ -175,7 +182,9 @@ class NavigationTask:
             info.occ_thres_log,
             end_on_success=self.terminate_on_success,
             collision=self._collision_code,
+            step_levels=world.step_levels,
         )
+        longest = self.probes * float(2**world.step_levels)  # rays grow with the scale
         self._map_args = (
             self._consts,
             self._codes,
@@ -185,13 +194,16 @@ class NavigationTask:
             backend.coarse_val,
             backend.coarse_brick,
             backend.bricks,
-            np.empty((backend.ray_bound(self.probes) if self.observation_type == "raycast" else 1, 4)),  # rays' walks
+            np.empty((backend.ray_bound(longest) if self.observation_type == "raycast" else 1, 4)),  # rays' walks
+            np.empty(3),  # a ray's vector at the agent's scale
         )
         self._scratch = np.empty((11, 3))  # the step kernel's work space (it allocates nothing)
 
     def new_state(self, n: int) -> np.ndarray:
-        """Zeroed state of n agents: (5, n, 3) float64, rows position, goal, frozen goal, last step, start."""
-        return np.zeros((5, n, 3))
+        """State of n agents (envs.step): (6, n, 3) float64, zero but for a scale of 1."""
+        state = np.zeros((6, n, 3))
+        state[SCALE, :, 0] = 1.0
+        return state
 
     def new_results(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Buffers for the step results of n agents: values (2, n) float64 and flags (3, n) bool."""
@@ -247,11 +259,21 @@ class NavigationTask:
         return self._frame
 
     def _octomap_observation(self, state: np.ndarray, indices: np.ndarray, observation: np.ndarray) -> None:
+        """``_observe_compiled`` on the octomap backend: agents ``indices``' frames and scales."""
         rows = observation.reshape(state.shape[1], self.frame_size)
-        if self.observation_type == "raycast":
-            rows[indices] = self.world.ray_fractions(state[POS, indices], self.probes) * self.ray_range
-        else:
-            rows[indices] = self.world.observe(state[POS, indices], self.observation_type)
+        indices = np.asarray(indices, dtype=np.int64)
+        levels = self.world.scale_levels(state[POS, indices])
+        state[SCALE, indices, 0] = 2.0**levels
+        probes = len(self.probes)
+        if self.world.step_levels:
+            rows[indices, probes] = 1.0 / state[SCALE, indices, 0]
+        for level in np.unique(levels):
+            at = indices[levels == level]
+            if self.observation_type == "raycast":
+                vectors = self.probes * float(2**level)
+                rows[at, :probes] = self.world.ray_fractions(state[POS, at], vectors) * self.ray_range
+            else:
+                rows[at, :probes] = self.world.observe(state[POS, at], self.observation_type, int(level))
 
     def step(
         self,
@@ -308,7 +330,11 @@ class NavigationTask:
         hit = np.flatnonzero(collided)
         if self._collision_code != STAY and hit.size:
             targets[hit], acts[hit] = blocked_moves(
-                state[POS, hit], targets[hit], self._collision_code, self.max_step_size, self.world.collides
+                state[POS, hit],
+                targets[hit],
+                self._collision_code,
+                self.max_step_size * state[SCALE, hit, 0],
+                self.world.collides,
             )
         finish_moves(active, collided, acts, targets, state, self._consts, self._codes, obs[1], obs[2], values, flags)
         self._octomap_observation(state, moving, frame)

@@ -9,7 +9,7 @@ import numpy as np
 
 from envs.maps import MapSpec
 from envs.navigation import NavigationTask
-from envs.step import GOAL, POS
+from envs.step import GOAL, POS, SCALE
 
 
 class OctreeEnv(gym.Env):
@@ -44,6 +44,7 @@ class OctreeEnv(gym.Env):
         components: str = "largest",
         frame_stack: int = 1,
         goal_scale: float = 1.0,
+        step_levels: int = 0,
     ) -> None:
         self.task = NavigationTask(
             map,
@@ -65,6 +66,7 @@ class OctreeEnv(gym.Env):
             components,
             frame_stack,
             goal_scale,
+            step_levels,
         )
         self.observation_space = self.task.observation_space
         self.action_space = self.task.action_space
@@ -87,6 +89,12 @@ class OctreeEnv(gym.Env):
     def goal(self) -> np.ndarray:
         """The episode's goal, float64 (3,) (a copy)."""
         return self._state[GOAL, 0].copy()
+
+    @property
+    def step_size(self) -> float:
+        """The largest move along each axis from here, metres: ``max_step_size``, times the
+        scale where the agent is with scale-invariant stepping (``step_levels``)."""
+        return float(self.max_step_size * self._state[SCALE, 0, 0])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -9,9 +9,11 @@ around its OctoMap queries (``clip_targets``, ``finish_moves``, ``observation_va
 ``write_goals``). Both backends, and any batch size, therefore compute the same
 numbers with the same floating-point operations.
 
-Agent state is one (5, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
-goal frozen at reset, goal frame ``thesis``), ``STEP`` (the last step taken, 0 after a
-collision) and ``ORIGIN`` (where the episode started, goal frame ``start``). Per-agent step
+Agent state is one (6, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (the desired
+goal frozen at reset, goal frame ``thesis``), ``STEP`` (the last step taken, in max steps,
+0 after a collision), ``ORIGIN`` (where the episode started, goal frame ``start``) and
+``SCALE`` (column 0: the factor ``2**level`` of scale-invariant stepping where the agent
+is, written with its observation; 1 without it). Per-agent step
 results are two arrays: ``values`` (2, n) float64 = (reward, distance) and ``flags`` (3, n)
 bool = (terminated, success, collision), whose rows are contiguous views; ``terminated`` is
 a success (unless the task goes on after one) or a collision that ends the episode. Actions
@@ -29,7 +31,7 @@ import numpy as np
 from envs.query import point_lookup, ray_free_fraction, segment_blocked
 from envs.raycast import box_exit, jit, jit_inline, jit_noalloc
 
-POS, GOAL, FROZEN, STEP, ORIGIN = 0, 1, 2, 3, 4
+POS, GOAL, FROZEN, STEP, ORIGIN, SCALE = 0, 1, 2, 3, 4, 5
 REWARD, DISTANCE = 0, 1
 TERMINATED, SUCCESS, COLLISION = 0, 1, 2
 # Goal frames as kernel codes, in NavigationTask's order.
@@ -127,15 +129,17 @@ def _finish_move(
     flags: np.ndarray,
 ) -> None:
     """Move agent i to ``target`` (or keep it in place after a collision if ``stay``), then
-    write its goals, reward, distance and flags."""
+    write its goals, reward, distance and flags. ``act`` is the step in units of the step
+    it took (``step_size`` times agent i's scale)."""
     # The reward is for the goal the agent saw when it acted (its observation's desired goal).
     _write_goals(i, state, frame, step_size, achieved, desired)
     dx, dy, dz = np.float64(desired[i, 0]), np.float64(desired[i, 1]), np.float64(desired[i, 2])
     kept = collided and stay
+    scale = state[SCALE, i, 0]
     for a in range(3):
         if not kept:
             state[POS, i, a] = target[a]
-        state[STEP, i, a] = 0.0 if kept else act[a]
+        state[STEP, i, a] = 0.0 if kept else act[a] * scale
     _write_goals(i, state, frame, step_size, achieved, desired)
     ex = state[POS, i, 0] - state[GOAL, i, 0]
     ey = state[POS, i, 1] - state[GOAL, i, 1]
@@ -255,7 +259,7 @@ def _blocked_move(i, state, consts, codes, table, coarse_val, coarse_brick, bric
             _along(point, axis_delta, _free_fraction(point, axis_delta, consts, codes, *voxels, dda, probe), point)
     for a in range(3):
         target[a] = point[a]
-        act[a] = (point[a] - start[a]) / consts[_STEP_SIZE]
+        act[a] = (point[a] - start[a]) / (consts[_STEP_SIZE] * state[SCALE, i, 0])
 
 
 @jit_inline
@@ -268,7 +272,7 @@ def _idle(i: int, values: np.ndarray, flags: np.ndarray) -> None:
 # A task's constants travel as two small arrays: numba's dispatch costs ~50 ns per
 # argument, as much as the whole step of one agent, so a step call takes few of them.
 _STEP_SIZE, _THRESHOLD, _INV_RES, _OCC_THRES, _BOUNDS, _RAY_RANGE = 0, 1, 2, 3, 4, 10  # float64 consts[4:10] = bounds
-_DENSE, _FRAME, _END_ON_COLLISION, _OBSERVATION, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS, _COLLISION = range(8)  # int64
+_DENSE, _FRAME, _END_ON_COLLISION, _OBSERVATION, _MAX_VAL, _TSHIFT, _END_ON_SUCCESS, _COLLISION, _LEVELS = range(9)
 
 
 def pack_constants(
@@ -286,17 +290,20 @@ def pack_constants(
     occ_thres: float = 0.0,
     end_on_success: bool = True,
     collision: int = STAY,
+    step_levels: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(consts, codes) for the kernels below; the map's key constants matter to the compiled backend only.
     ``end_on_success`` False: success does not terminate the episode (``terminate_on_success``).
     ``observation``: CONTINUOUS, DISCRETE or RAYCAST, whose rays are ``ray_range`` steps long.
-    ``collision``: what a blocked move does (STAY, ADVANCE or SLIDE)."""
+    ``collision``: what a blocked move does (STAY, ADVANCE or SLIDE). ``step_levels``: how
+    many depths coarser scale-invariant stepping may go (0: off)."""
     # occ_thres is a float32; as a float64 it compares with float32 log-odds exactly as before.
     consts = np.array(
         [step_size, threshold, inv_res, occ_thres, *np.asarray(bounds, dtype=np.float64).ravel(), ray_range]
     )
     codes = np.array(
-        [dense, frame, end_on_collision, observation, max_val, tshift, end_on_success, collision], dtype=np.int64
+        [dense, frame, end_on_collision, observation, max_val, tshift, end_on_success, collision, step_levels],
+        dtype=np.int64,
     )
     return consts, codes
 
@@ -317,6 +324,39 @@ def _task_constants(consts: np.ndarray, codes: np.ndarray) -> tuple:
 
 
 @jit_inline
+def _scale_level(
+    i: int,
+    state: np.ndarray,
+    consts: np.ndarray,
+    codes: np.ndarray,
+    table: np.ndarray,
+    coarse_val: np.ndarray,
+    coarse_brick: np.ndarray,
+    bricks: np.ndarray,
+) -> int:
+    """Scale-invariant stepping: how many depths above the query depth, up to the task's
+    levels, the node at agent i's position is free (``OctreeWorld.scale_levels``)."""
+    level = 0
+    while level < codes[_LEVELS]:
+        value = point_lookup(
+            state[POS, i, 0],
+            state[POS, i, 1],
+            state[POS, i, 2],
+            level + 1,  # layer k is read at depth d - k
+            consts[_INV_RES],
+            codes[_MAX_VAL],
+            table,
+            coarse_val,
+            coarse_brick,
+            bricks,
+        )
+        if not value < consts[_OCC_THRES]:  # occupied, or NaN (unknown)
+            break
+        level += 1
+    return level
+
+
+@jit_inline
 def _observe_compiled(
     i: int,
     state: np.ndarray,
@@ -329,17 +369,29 @@ def _observe_compiled(
     coarse_brick: np.ndarray,
     bricks: np.ndarray,
     cells: np.ndarray,
+    vector: np.ndarray,
     observation: np.ndarray,
 ) -> None:
     """Agent i's observation row, read from the compiled backend (``offsets``: the rays'
-    vectors with observation type RAYCAST; ``cells``: their walk's work space)."""
+    vectors with observation type RAYCAST; ``cells``: their walk's work space; ``vector``:
+    (3,) float64 work space), and its scale where it stands (row ``SCALE``). With
+    scale-invariant stepping the pattern is ``scale`` times larger, read ``level`` depths
+    coarser, and the row ends with ``1 / scale``."""
     inv_res, occ_thres, max_val = consts[_INV_RES], consts[_OCC_THRES], codes[_MAX_VAL]
+    level = _scale_level(i, state, consts, codes, table, coarse_val, coarse_brick, bricks)
+    scale = np.float64(1 << level)
+    state[SCALE, i, 0] = scale
+    m = offsets.shape[0]
+    if codes[_LEVELS] > 0:
+        observation[i, m] = 1.0 / scale
     if codes[_OBSERVATION] == RAYCAST:
         bounds = consts[_BOUNDS : _BOUNDS + 6].reshape((2, 3))
-        for j in range(offsets.shape[0]):
+        for j in range(m):
+            for a in range(3):
+                vector[a] = offsets[j, a] * scale
             fraction = ray_free_fraction(
                 state[POS, i],
-                offsets[j],
+                vector,
                 inv_res,
                 max_val,
                 codes[_TSHIFT],
@@ -351,15 +403,15 @@ def _observe_compiled(
                 cells,
             )
             # Steps of free space along ray j: OctreeWorld.ray_fractions times the range, as on the octomap backend.
-            observation[i, j] = min(fraction, box_exit(state[POS, i], offsets[j], bounds)) * consts[_RAY_RANGE]
+            observation[i, j] = min(fraction, box_exit(state[POS, i], vector, bounds)) * consts[_RAY_RANGE]
         return
     discrete = codes[_OBSERVATION] == DISCRETE
-    for j in range(offsets.shape[0]):
+    for j in range(m):
         logodds = point_lookup(
-            state[POS, i, 0] + offsets[j, 0],
-            state[POS, i, 1] + offsets[j, 1],
-            state[POS, i, 2] + offsets[j, 2],
-            layer_of_offset[j],
+            state[POS, i, 0] + offsets[j, 0] * scale,
+            state[POS, i, 1] + offsets[j, 1] * scale,
+            state[POS, i, 2] + offsets[j, 2] * scale,
+            layer_of_offset[j] + level,
             inv_res,
             max_val,
             table,
@@ -384,6 +436,7 @@ def compiled_step(
     coarse_brick,
     bricks,
     cells,
+    vector,
     observation,
     achieved,
     desired,
@@ -399,7 +452,7 @@ def compiled_step(
     """
     n = state.shape[1]
     actions = actions.reshape((n, 3))
-    observation = observation.reshape((n, offsets.shape[0]))
+    observation = observation.reshape((n, offsets.shape[0] + (1 if codes[_LEVELS] > 0 else 0)))
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     for i in range(n):
         for a in range(3):
@@ -411,7 +464,7 @@ def compiled_step(
         if not active[i]:
             _idle(i, values, flags)
             continue
-        _clip_target(i, state, actions, step_size, act, target)
+        _clip_target(i, state, actions, step_size * state[SCALE, i, 0], act, target)
         collided = not _segment_free(state[POS, i], target, consts, codes, table, coarse_val, coarse_brick, bricks, dda)
         if collided and mode != STAY:
             _blocked_move(i, state, consts, codes, table, coarse_val, coarse_brick, bricks, scratch)
@@ -445,6 +498,7 @@ def compiled_step(
             coarse_brick,
             bricks,
             cells,
+            vector,
             observation,
         )
     return True
@@ -463,13 +517,14 @@ def compiled_observe(
     coarse_brick,
     bricks,
     cells,
+    vector,
     observation,
     achieved,
     desired,
 ):
     """The observation and goals of agents ``indices`` on the compiled backend (after a reset)."""
     n = state.shape[1]
-    observation = observation.reshape((n, offsets.shape[0]))
+    observation = observation.reshape((n, offsets.shape[0] + (1 if codes[_LEVELS] > 0 else 0)))
     achieved, desired = achieved.reshape((n, 3)), desired.reshape((n, 3))
     frame, step_size = codes[_FRAME], consts[_STEP_SIZE]
     for i in indices:
@@ -486,6 +541,7 @@ def compiled_observe(
             coarse_brick,
             bricks,
             cells,
+            vector,
             observation,
         )
 
@@ -502,15 +558,16 @@ def clip_targets(active, state, actions, consts):
     acts, targets = np.zeros((n, 3)), np.zeros((n, 3))
     for i in range(n):
         if active[i]:
-            _clip_target(i, state, actions, consts[_STEP_SIZE], acts[i], targets[i])
+            _clip_target(i, state, actions, consts[_STEP_SIZE] * state[SCALE, i, 0], acts[i], targets[i])
     return acts, targets
 
 
 def blocked_moves(
-    starts: np.ndarray, targets: np.ndarray, mode: int, step_size: float, collides: Callable
+    starts: np.ndarray, targets: np.ndarray, mode: int, step_sizes: np.ndarray, collides: Callable
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Octomap backend: ``_blocked_move`` on a batch, (ends, steps taken), with
-    ``collides(starts, ends)`` as its query; the same operations in the same order."""
+    """Octomap backend: ``_blocked_move`` on a batch, (ends, steps taken in units of each
+    agent's ``step_sizes``), with ``collides(starts, ends)`` as its query; the same operations
+    in the same order."""
 
     def free_fraction(origin: np.ndarray, delta: np.ndarray) -> np.ndarray:
         lo, hi, t = np.zeros(len(origin)), np.ones(len(origin)), np.ones(len(origin))
@@ -528,7 +585,7 @@ def blocked_moves(
             axis_delta = np.zeros_like(delta)
             axis_delta[:, axis] = delta[:, axis] - t * delta[:, axis]
             ends = ends + free_fraction(ends, axis_delta)[:, None] * axis_delta
-    return ends, (ends - starts) / step_size
+    return ends, (ends - starts) / step_sizes[:, None]
 
 
 @jit
@@ -587,6 +644,7 @@ def start_episode(state, i, start, goal, consts):
         state[POS, i, a], state[GOAL, i, a], state[ORIGIN, i, a] = start[a], goal[a], start[a]
         state[FROZEN, i, a] = (goal[a] - start[a]) / consts[_STEP_SIZE]
         state[STEP, i, a] = 0.0
+    state[SCALE, i, 0] = 1.0  # until its observation reads the scale where it starts
 
 
 @jit

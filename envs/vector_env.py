@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from envs.navigation import NavigationTask
-from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SUCCESS, TERMINATED
+from envs.step import COLLISION, DISTANCE, GOAL, POS, REWARD, SCALE, SUCCESS, TERMINATED
 
 _NONE = np.zeros(0, dtype=np.int64)  # no env index
 _NONE.flags.writeable = False
@@ -70,6 +70,12 @@ class OctreeVectorEnv(VectorEnv):
     def goals(self) -> np.ndarray:
         """(n, 3) float64 goals (a view of the state)."""
         return self._state[GOAL]
+
+    @property
+    def step_sizes(self) -> np.ndarray:
+        """(n,) float64: each env's largest move along each axis from where it is, metres
+        (``max_step_size`` times its scale with scale-invariant stepping; a new array)."""
+        return self.max_step_size * self._state[SCALE, :, 0]
 
     @property
     def step_info(self) -> dict[str, np.ndarray]:

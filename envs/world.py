@@ -26,7 +26,9 @@ DIRECTIONS = np.array(list(itertools.product((0, -1, 1), repeat=3))[1:], dtype=n
 class OctreeWorld:
     """What a tree looks like to the agent at query depth ``depth``."""
 
-    def __init__(self, tree: octomap.OcTree, depth: int | None, visual_range: int, backend: str) -> None:
+    def __init__(
+        self, tree: octomap.OcTree, depth: int | None, visual_range: int, backend: str, step_levels: int = 0
+    ) -> None:
         tree_depth = int(tree.getTreeDepth())
         depth = tree_depth if depth is None else depth
         if not isinstance(depth, (int, np.integer)) or not 1 <= depth <= tree_depth:
@@ -36,6 +38,11 @@ class OctreeWorld:
         if visual_range > depth:
             # Layer i reads depth - i, and OctoMap treats depth 0 as "finest".
             raise ValueError(f"visual_range must be <= depth ({depth}), got {visual_range}")
+        if isinstance(step_levels, bool) or not isinstance(step_levels, (int, np.integer)) or step_levels < 0:
+            raise ValueError(f"step_levels must be a whole number >= 0, got {step_levels!r}")
+        most = depth - max(visual_range, 1)  # the observation's outer layer, step_levels depths up, is depth 1
+        if step_levels > most:
+            raise ValueError(f"step_levels must be <= depth - max(visual_range, 1) = {most}, got {step_levels}")
         if tree.getRoot() is None:
             raise ValueError("map is empty (the tree has no nodes)")
         self.tree = tree
@@ -50,11 +57,29 @@ class OctreeWorld:
             np.concatenate([DIRECTIONS * m for m in magnitudes]) if magnitudes else np.zeros((0, 3))
         )
         self.offset_layer = np.repeat(np.arange(self.visual_range, dtype=np.int64), len(DIRECTIONS))
-        self.backend = make_backend(backend, tree, [self.depth - i for i in range(max(self.visual_range, 1))])
+        # Scale-invariant stepping reads the layers step_levels depths coarser too (layer i: depth d - i).
+        self.step_levels = int(step_levels)
+        layers = max(self.visual_range, 1) + self.step_levels
+        self.backend = make_backend(backend, tree, [self.depth - i for i in range(layers)])
 
-    def observe(self, positions: np.ndarray, observation_type: str) -> np.ndarray:
-        """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node."""
-        logodds = self.backend.sample(positions, self.offsets, self.offset_layer)
+    def scale_levels(self, positions: np.ndarray) -> np.ndarray:
+        """(n,) int64: how many depths above the query depth, up to ``step_levels``, the node
+        at each position is free (known, below the occupancy threshold; OctoMap's inner nodes
+        hold their children's maximum): the level of scale-invariant stepping there."""
+        positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        levels = np.zeros(len(positions), dtype=np.int64)
+        going = np.ones(len(positions), dtype=bool)
+        for level in range(1, self.step_levels + 1):
+            free = self.backend.logodds(positions, self.depth - level) < self.occupancy_threshold_log
+            going &= free
+            levels += going
+        return levels
+
+    def observe(self, positions: np.ndarray, observation_type: str, level: int = 0) -> np.ndarray:
+        """(n, 26 * visual_range) float32: occupancy (continuous) or occupied flag (discrete), 1 = no node.
+        ``level``: the pattern ``2**level`` times larger, read ``level`` depths coarser."""
+        offsets = self.offsets * float(2**level)
+        logodds = self.backend.sample(positions, offsets, self.offset_layer + level)
         return observation_values(logodds, observation_type == "discrete", self.occupancy_threshold_log)
 
     def ray_fractions(self, positions: np.ndarray, vectors: np.ndarray) -> np.ndarray:

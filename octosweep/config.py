@@ -292,6 +292,9 @@ class Config:
     goal_frame: GoalFrame = GoalFrame.absolute
     # What a blocked move does (docs/environments.md, Collisions); stay is the thesis's.
     collision: CollisionMode = CollisionMode.stay
+    # Scale-invariant stepping (thesis 5.4.2): where the tree is free up to this many depths
+    # coarser, the step and the observation grow 2x a depth (docs/environments.md); 0: off.
+    step_levels: int = 0
     backend: BackendName = BackendName.compiled
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)

@@ -43,7 +43,7 @@ class EpisodeRecorder(StepRecorder):
     """The rows of episodes.parquet: each env's steps until its first episode ends."""
 
     def __init__(self, env: SB3VectorEnv) -> None:
-        self.base = env.octree  # positions, goals and step_info of every env
+        self.base = env.octree  # positions, goals, step sizes and step_info of every env
         self.max_step = env.max_step_size
         self.steps: list[dict[str, np.ndarray]] = []
         self._before: dict[str, np.ndarray] = {}
@@ -54,7 +54,7 @@ class EpisodeRecorder(StepRecorder):
             position=self.base.positions.copy(),
             goal=self.base.goals.copy(),
             desired=obs["desired_goal"],
-            offset=actions * self.max_step,
+            offset=actions * self.base.step_sizes[:, None].astype(actions.dtype),  # in the actions' dtype
         )
 
     def after_step(self, t, obs, actions, new_obs, rewards, dones, infos, first) -> None:

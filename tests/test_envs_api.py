@@ -133,6 +133,27 @@ def test_start_frame_goals_are_the_same_in_every_map_translation():
     assert env.compute_reward(last, last, {}) == 0.0 and env.compute_reward(first, last, {}) == -1.0
 
 
+def test_scale_invariant_step_grows_where_the_tree_is_free():
+    """step_levels=2 (thesis 5.4.2): where the room's node two depths up (a 4 m cube) is free,
+    a step reaches 4 max steps and the observation is the pattern 4x larger, read 2 depths
+    coarser, ending with 1/4; goals stay in max steps; next to a wall the scale shrinks."""
+    env = envs.OctreeEnv(map=ROOM, start_range=[1.0, 1.0, 1.0], goal_range=[7.5, 0, 0], step_levels=2)
+    obs, _ = env.reset(seed=0)
+    assert env.step_size == 4 * env.max_step_size == 14.0 and obs["observation"][-1] == 0.25
+    np.testing.assert_array_equal(obs["observation"][:-1], env.world.observe(env.position[None], "continuous", 2)[0])
+    obs, _, _, _, info = env.step(np.array([0.5, 0, 0]))  # 7 m along x
+    assert not info["collision"] and env.position[0] == pytest.approx(8.0)
+    np.testing.assert_allclose(obs["achieved_goal"], env.position / env.max_step_size, rtol=1e-6)
+    level = int(env.world.scale_levels(env.position[None])[0])
+    assert level < 2 and env.step_size == 2**level * env.max_step_size and obs["observation"][-1] == 0.5**level
+    relative = envs.OctreeEnv(map=ROOM, start_range=[1.0, 1.0, 1.0], goal_range=[7.5, 0, 0], step_levels=2,
+                              goal_frame="relative")  # fmt: skip
+    relative.reset(seed=0)
+    obs, *_ = relative.step(np.array([0.5, 0, 0]))
+    np.testing.assert_allclose(obs["achieved_goal"], [2.0, 0, 0])  # the step, in max steps
+    assert relative.observation_space["achieved_goal"].high.tolist() == [4.0] * 3
+
+
 def test_success_terminates_and_sparse_reward_is_zero():
     env = envs.OctreeEnv(map=ROOM, start_range=[-7.5, 0, 0], goal_range=[-5.0, 0, 0], goal_frame="thesis")
     env.reset(seed=0)
@@ -200,6 +221,9 @@ def test_compute_reward_is_batched():
         (dict(start_range="auto", goal_range="auto", components="most"), "components"),
         (dict(frame_stack=0), "frame_stack"),
         (dict(frame_stack=2.5), "frame_stack"),
+        (dict(step_levels=-1), "step_levels"),
+        (dict(step_levels=True), "step_levels"),
+        (dict(step_levels=16), "step_levels"),  # the tree is 16 deep: nothing to read above it
         (dict(observation_type="raycast", ray_range="far"), "ray_range"),
         (dict(observation_type="raycast", ray_range=True), "ray_range"),
         (dict(start_range=[[0, 0], [1, 1]]), "start_range"),

@@ -136,34 +136,43 @@ def test_compiled_memory_is_bounded_on_geb079():
 
 
 @pytest.mark.parametrize(
-    "task_id, goal_frame, collision, observation_type",
+    "task_id, goal_frame, collision, observation_type, step_levels",
     [
-        ("octree/WallNear-v0", "thesis", "stay", "continuous"),
-        ("octree/RandomDirectionDenseDiscrete-v0", "relative", "stay", "discrete"),
-        ("octree/Office-v0", "absolute", "stay", "continuous"),
-        ("octree/WallNear-v0", "relative", "advance", "raycast"),
-        ("octree/Office-v0", "absolute", "slide", "raycast"),
-        ("octree/OfficeRandomized-v0", "start", "slide", "raycast"),
+        ("octree/WallNear-v0", "thesis", "stay", "continuous", 0),
+        ("octree/RandomDirectionDenseDiscrete-v0", "relative", "stay", "discrete", 0),
+        ("octree/Office-v0", "absolute", "stay", "continuous", 0),
+        ("octree/WallNear-v0", "relative", "advance", "raycast", 0),
+        ("octree/Office-v0", "absolute", "slide", "raycast", 0),
+        ("octree/OfficeRandomized-v0", "start", "slide", "raycast", 0),
+        ("octree/Office-v0", "start", "stay", "continuous", 2),
+        ("octree/OfficeRandomized-v0", "relative", "slide", "raycast", 3),
     ],
 )
-def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision, observation_type):
+def test_fused_compiled_step_equals_octomap_step(task_id, goal_frame, collision, observation_type, step_levels):
     """The compiled backend's one-kernel step gives exactly the octomap backend's results."""
     import gymnasium as gym
 
     runs = []
     for backend in ("compiled", "octomap"):
         # Blocked moves that go on (advance, slide) need episodes that collisions do not end.
-        kwargs = dict(end_on_collision=collision == "stay", collision=collision, observation_type=observation_type)
+        kwargs = dict(
+            end_on_collision=collision == "stay",
+            collision=collision,
+            observation_type=observation_type,
+            step_levels=step_levels,
+        )
         env = gym.make(task_id, backend=backend, goal_frame=goal_frame, **kwargs)
         rng = np.random.default_rng(4)
         obs, _ = env.reset(seed=9)
         trace = [obs]
         for _ in range(60):
             obs, reward, terminated, truncated, info = env.step(rng.uniform(-1.2, 1.2, 3).astype(np.float32))
-            trace.append((obs, reward, terminated, truncated, info, env.unwrapped.position))
+            trace.append((obs, reward, terminated, truncated, info, env.unwrapped.position, env.unwrapped.step_size))
             if terminated or truncated:
                 trace.append(env.reset()[0])
         runs.append(trace)
+    sizes = {step[-1] / env.unwrapped.max_step_size for step in runs[0] if isinstance(step, tuple)}
+    assert max(sizes) > 1 if step_levels else sizes == {1.0}  # the scale-invariant steps did grow
     for a, b in zip(*runs, strict=True):
         for x, y in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,), strict=True):
             if isinstance(x, dict):
@@ -207,3 +216,24 @@ def test_compiled_is_exact_and_smaller_than_the_tree_on_a_mostly_unknown_map(dep
     assert np.array_equal(compiled.logodds(points, depth).astype(np.float64), want, equal_nan=True)
     assert np.isnan(want).any() and (~np.isnan(want)).any()
     assert compiled.nbytes < tree.memoryUsage()
+
+
+@pytest.mark.parametrize("backend", ["compiled", "octomap"])
+def test_scale_levels_count_the_free_depths_above_the_query_depth(backend):
+    """Scale-invariant stepping's level at a point: how many of the nodes search(point, d - k),
+    k = 1, 2, ..., are free in a row, straight from OctoMap."""
+    tree = envs.resolve_map({"type": "building", "seed": 3})
+    world = OctreeWorld(tree, None, 1, backend, step_levels=3)
+    points = _probe_points(tree, np.random.default_rng(0), 300)
+    threshold = tree.getOccupancyThresLog()
+    expected = []
+    for point in points:
+        level = 0
+        for k in range(1, 4):
+            logodds = _reference(tree, point[None], world.depth - k)[0][0]
+            if not logodds < threshold:  # occupied, or no node (NaN)
+                break
+            level += 1
+        expected.append(level)
+    np.testing.assert_array_equal(world.scale_levels(points), expected)
+    assert set(expected) == {0, 1, 2, 3}  # every level occurs

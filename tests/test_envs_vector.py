@@ -25,6 +25,7 @@ def _compare_infos(a, b):
         ("octree/WallNear-v0", {}),
         ("octree/OfficeRandomized-v0", {}),
         ("octree/WallNear-v0", {"frame_stack": 3, "observation_type": "raycast"}),
+        ("octree/OfficeRandomized-v0", {"step_levels": 2, "frame_stack": 2, "goal_frame": "start"}),
     ],
 )
 def test_vector_equals_single_envs(task_id, kwargs, mode):

@@ -137,6 +137,7 @@ def test_other_agents_train(tmp_path, tiny, agent):
         ("reward_type=shaped", "reward_type"),
         ("goal_frame=egocentric", "goal_frame"),
         ("collision=bounce", "collision"),
+        ("step_levels=-1", "step_levels must be a whole number >= 0"),
         ("agent.goal_selection=nearest", "goal_selection"),
         ("curriculum.goal_scale=0", "curriculum.goal_scale must be in (0, 1] or null"),
         ("+task.kwargs.goal_scale=0.5 curriculum.goal_scale=0.25", "task.kwargs.goal_scale must not be set"),
