@@ -104,7 +104,15 @@ def _building_costs(budget_s: float, seeds: int = 16) -> dict[str, float]:
     gym.make_vec("octree/Map-v0", num_envs=1, vectorization_mode="vector_entry_point", **kwargs).close()
     made = time.process_time() - start
     rate = _batched_steps_per_s("octree/Map-v0", RAYCAST_BATCH, budget_s, **kwargs)
-    return {"buildings": seeds, "build_cpu_s": built, "make_env_cpu_s": made, "raycast_steps_per_s": rate}
+    # Scale-invariant stepping reads up to 2 more depths a step and walks rays up to 4x longer.
+    scaled = _batched_steps_per_s("octree/Map-v0", RAYCAST_BATCH, budget_s, **kwargs, step_levels=2)
+    return {
+        "buildings": seeds,
+        "build_cpu_s": built,
+        "make_env_cpu_s": made,
+        "raycast_steps_per_s": rate,
+        "step_levels_2_steps_per_s": scaled,
+    }
 
 
 def scanned_room_tree(resolution: float = 0.1) -> Any:
@@ -300,7 +308,7 @@ def main() -> None:
     print(
         f"{buildings['buildings']} generated buildings: {buildings['build_cpu_s']:.2f} CPU s to build, "
         f"{buildings['make_env_cpu_s']:.2f} to make an env on them, {buildings['raycast_steps_per_s']:,.0f} "
-        f"steps/s at N={RAYCAST_BATCH} with rays"
+        f"steps/s at N={RAYCAST_BATCH} with rays, {buildings['step_levels_2_steps_per_s']:,.0f} with step_levels=2"
     )
 
     tree = envs.resolve_map("geb079.bt")

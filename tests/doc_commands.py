@@ -165,7 +165,7 @@ def shrink(text: str) -> str:
 def fill_placeholders(text: str, cwd: Path, postgres_url: str | None) -> str | None:
     """``<run>`` -> the first matching run directory; the example database URL -> a live
     one. None when a placeholder has nothing to stand for."""
-    for match in re.finditer(r"([^\s=]*)<run>", text):
+    for match in re.finditer(r"([^\s='\"]*)<run>", text):  # a quoted value's quote is not the path's
         found = sorted(glob.glob(str(cwd / (match.group(1) + "*"))))
         found = [f for f in found if Path(f, "config.yaml").exists()]
         if not found:
