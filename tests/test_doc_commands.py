@@ -66,6 +66,8 @@ def test_placeholders_are_filled_or_the_command_is_skipped(tmp_path: Path) -> No
         fill_placeholders("evaluate run_dir=multirun/quick/Task/<run>", tmp_path, None)
         == "evaluate run_dir=multirun/quick/Task/seed=0"
     )
+    quoted = "octosweep \"init_from='multirun/quick/Task/<run>'\""  # a Hydra value quoted in the shell's quotes
+    assert fill_placeholders(quoted, tmp_path, None) == "octosweep \"init_from='multirun/quick/Task/seed=0'\""
     url = f"x storage={doc_commands.PG_EXAMPLE_URL}"
     assert fill_placeholders(url, tmp_path, None) is None
     assert fill_placeholders(url, tmp_path, "postgresql://live") == "x storage=postgresql://live"
