@@ -1,5 +1,5 @@
 """A simulated lidar sweep: the scan a sensor standing in a map would return, as a user's
-scan file, for training and fine-tuning on a map the way it reaches a user (issue 28).
+scan file, for training and fine-tuning on a map the way it reaches a user.
 
 From each sensor origin, ``rays`` rays on a Fibonacci sphere go out up to ``max_range``
 metres through the map at its finest depth (the compiled backend's ray walk); a ray returns

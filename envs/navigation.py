@@ -138,8 +138,8 @@ class NavigationTask:
         elif self.goal_frame == "start":  # offsets from a start inside the map
             achieved = desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
         else:  # a step, in max steps: up to the largest scale
-            top = float(2**self.world.step_levels)
-            achieved = gym.spaces.Box(-top, top, (3,), dtype=np.float32)
+            largest = float(2**self.world.step_levels)
+            achieved = gym.spaces.Box(-largest, largest, (3,), dtype=np.float32)
             desired = gym.spaces.Box(-extent.astype(np.float32), extent.astype(np.float32), dtype=np.float32)
         top = self.ray_range if self.observation_type == "raycast" else 1.0
         observation = gym.spaces.Box(0.0, top, (self.observation_size,), dtype=np.float32)

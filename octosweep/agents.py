@@ -52,9 +52,9 @@ from octosweep.replay import NStepHerReplayBuffer
 
 # What the networks see, per goal frame. The thesis's agent (OpenAI baselines' HER) feeds
 # its networks the observation and the desired goal only. In the thesis and relative frames
-# the achieved goal is just the last action, so that stays faithful; in the absolute frame
-# (and start) frame the achieved goal is the agent's position (from its start), which
-# baselines' own robotics tasks carry in their observation, so there the networks see it too.
+# the achieved goal is just the last action, so that stays faithful; in the absolute and start
+# frames the achieved goal is the agent's position (from the map's origin, or from its start),
+# which baselines' own robotics tasks carry in their observation, so there the networks see it too.
 POLICY_INPUTS = {
     GoalFrame.thesis: ("observation", "desired_goal"),
     GoalFrame.relative: ("observation", "desired_goal"),

@@ -20,20 +20,15 @@ import envs  # noqa: F401  (registers the octree/ ids)
 from envs.vector_env import OctreeVectorEnv
 from octosweep.config import EpisodeEnd, plain
 
+# The run config's top-level keys that are env arguments (docs/environments.md).
+ENV_KEYS = ("reward_type", "observation_type", "ray_range", "frame_stack", "goal_frame", "collision", "step_levels",
+            "backend")  # fmt: skip
+
 
 def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
     """The keyword arguments the run's task id is made with."""
     kwargs = cast(dict[str, Any], OmegaConf.to_container(cfg.task.kwargs, resolve=True))
-    for key in (
-        "reward_type",
-        "observation_type",
-        "ray_range",
-        "frame_stack",
-        "goal_frame",
-        "collision",
-        "step_levels",
-        "backend",
-    ):
+    for key in ENV_KEYS:
         kwargs[key] = plain(cfg[key])
     # Under fixed_horizon (baselines' HER, which stepped every episode T steps whatever the env
     # said) success does not end an episode: the time limit ends each at T, as a truncation.

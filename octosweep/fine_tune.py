@@ -4,10 +4,9 @@ The source is a finished run (it has ``result.json``); the new run starts with t
 target networks and observation normaliser of the source's final checkpoint (and SAC's
 entropy coefficient), and with everything else of its own: fresh optimisers at its own
 learning rates, an empty replay buffer, its seed's generators, counters at zero, its own
-task. That is how a policy trained on generated
-buildings is fine-tuned on a user's scan (issue 28). The run's identity holds the source's
-fingerprint and its updates (:func:`source_values`), so a source trained again, or trained
-further, makes the fine-tuned run another run.
+task. That is how a policy trained on generated buildings is fine-tuned on a user's scan.
+The run's identity holds the source's fingerprint and its updates (:func:`source_values`),
+so a source trained again, or trained further, makes the fine-tuned run another run.
 """
 
 from __future__ import annotations
