@@ -13,13 +13,13 @@ Agent state is one (6, n, 3) float64 array: rows ``POS``, ``GOAL``, ``FROZEN`` (
 goal frozen at reset, goal frame ``thesis``), ``STEP`` (the last step taken, in max steps,
 0 after a collision), ``ORIGIN`` (where the episode started, goal frame ``start``) and
 ``SCALE`` (column 0: the factor ``2**level`` of scale-invariant stepping where the agent
-is, written with its observation; 1 without it). Per-agent step
-results are two arrays: ``values`` (2, n) float64 = (reward, distance) and ``flags`` (3, n)
-bool = (terminated, success, collision), whose rows are contiguous views; ``terminated`` is
-a success (unless the task goes on after one) or a collision that ends the episode. Actions
-and the observation outputs (observation (n, m), achieved and desired goal (n, 3)) may come
-with or without their batch axis (C-contiguous either way), so that a single env passes its
-own (m,) and (3,) arrays.
+is, written with its observation; 1 without it). Per-agent step results are two arrays:
+``values`` (2, n) float64 = (reward, distance) and ``flags`` (3, n) bool = (terminated,
+success, collision), whose rows are contiguous views; ``terminated`` is a success (unless
+the task goes on after one) or a collision that ends the episode. Actions and the
+observation outputs (observation (n, m), achieved and desired goal (n, 3)) may come with or
+without their batch axis (C-contiguous either way), so that a single env passes its own
+(m,) and (3,) arrays.
 """
 
 from __future__ import annotations

@@ -83,11 +83,6 @@ class PreemptionGuard:
         self.restore()
         if signum is not None and callable(previous):
             previous(signum, None)
-        if threading.current_thread() is threading.main_thread():
-            # Saved and on its way out: the same signal again (mpiexec passing on another
-            # copy) must not end the exit by the signal's default action instead.
-            for repeat in PREEMPTION_SIGNALS:
-                signal.signal(repeat, signal.SIG_IGN)
         raise SystemExit(REQUEUE_EXIT_CODE)
 
 

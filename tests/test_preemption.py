@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 from conftest import ROOT, TINY, app_env, run_app, run_job
 
-from octosweep.preemption import PREEMPTION_SIGNALS, REQUEUE_EXIT_CODE, PreemptionGuard
+from octosweep.preemption import REQUEUE_EXIT_CODE
 from octosweep.rundir import RunDir, point_of, read_checkpoint
 
 # Long enough in epochs that a signal sent once the first epoch is saved lands mid-run.
@@ -104,24 +104,3 @@ def test_sigusr2_to_the_front_of_two_ranks_checkpoints_every_rank_and_resumes_ex
     assert sorted(p.name for p in (run_dir / "checkpoints" / "replay").iterdir()) == sorted(
         RunDir(run_dir).replay_chunk(rank, *chunk).name for rank in (0, 1) for chunk in listed
     )
-
-
-def test_a_repeated_signal_does_not_end_a_saved_run_by_its_default_action():
-    """After ``end_preempted`` the process only exits: a second copy of the signal (mpiexec
-    passes SIGUSR1 on more than once when its parent dies too) is ignored, not fatal."""
-    import os
-
-    handlers = {signum: signal.getsignal(signum) for signum in PREEMPTION_SIGNALS}
-    try:
-        with PreemptionGuard() as guard:
-            os.kill(os.getpid(), signal.SIGUSR1)
-            assert guard.signum == signal.SIGUSR1
-            try:
-                guard.end_preempted()
-            except SystemExit as end:
-                assert end.code == REQUEUE_EXIT_CODE
-            os.kill(os.getpid(), signal.SIGUSR1)  # the default action would end this test's process
-            assert all(signal.getsignal(signum) == signal.SIG_IGN for signum in PREEMPTION_SIGNALS)
-    finally:
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
