@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any, cast
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 from gymnasium import spaces
@@ -147,7 +148,7 @@ def target_task(overrides: list[str]) -> DictConfig:
         raise ValueError(f"bad target {' '.join(overrides)!r}: {str(error).splitlines()[0]}") from None
 
 
-def check_inputs(agent: Any, env: SB3VectorEnv, task_name: str) -> None:
+def check_inputs(agent: Any, env: SB3VectorEnv | gym.Env, task_name: str) -> None:
     """A ValueError unless ``env`` (of task ``task_name``) gives observations of the shapes
     ``agent`` trained on (a task's observation has more layers where its map is larger:
     Office's 130 values, a room's 26), before any episode runs."""
