@@ -3,8 +3,10 @@ without it (rl-baselines3-zoo's agents for goal envs, each + HerReplayBuffer and
 ``model.learn``), side by side.
 
 Run ``python -m benchmarks.peer`` (``--tasks``, ``--seeds``, ``--peers``, ``--threshold``,
-``--budget``, ``--epochs``, ``--ours``, ``--parallel``, ``--smoke``, ``--out``, ``--page``). For
-every task and seed, ours once and each of ``--peers`` (default: all of PEERS) once:
+``--budget``, ``--epochs``, ``--ours`` or ``--variant``, ``--parallel``, ``--smoke``, ``--out``,
+``--page``). For every task and seed, each variant of ours once (``--variant NAME OVERRIDE ...``,
+repeated; or one, ``ours``, of ``--ours OVERRIDE ...``) and each of ``--peers`` (default: all of
+PEERS) once:
 
 * **peers**: ``<Algo>("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, ...)`` on
   ``gym.make(task.id, max_episode_steps=task.max_episode_steps, **env_kwargs(cfg))``, with the
@@ -35,27 +37,29 @@ every task and seed, ours once and each of ``--peers`` (default: all of PEERS) o
   on 200-step tasks) is raised to it: SB3's HerReplayBuffer cannot sample before an episode
   has ended. An SB3 callback evaluates the deterministic policy every ``--eval-every`` env
   steps on ``--eval-episodes`` episodes of a separate eval env (seeded once with seed + 10000)
-  and stops ``learn`` as soon as test success >= threshold. Time to solve: wall seconds of
-  training and its evaluations together, as on our side, whose epochs end in test rollouts
-  (the evaluations' share is recorded as ``eval_s``), the model's updates
-  (``model._n_updates``) and env steps (``model.num_timesteps``) at that point; null when not
-  solved within ``--budget`` env steps.
+  and stops ``learn`` as soon as test success >= threshold. Time to solve: wall and CPU
+  seconds of training and its evaluations together, as on our side, whose epochs end in test
+  rollouts (the evaluations' share of the wall seconds is recorded as ``eval_s``), the model's
+  updates (``model._n_updates``) and env steps (``model.num_timesteps``) at that point; null
+  when not solved within ``--budget`` env steps.
 * **ours**: the app as a user would run it, ``python -m octosweep task=<task>
-  goal_frame=absolute seed=<s> <--ours> stop.threshold=<threshold> epochs=<--epochs>
+  goal_frame=absolute seed=<s> <the variant's overrides> stop.threshold=<threshold> epochs=<--epochs>
   hydra.run.dir=<scratch>`` with the task's default protocol, read from its ``result.json``'s
   ``solved`` (the app's wall seconds include its per-epoch test rollouts).
 
-Runs go in waves of ``--parallel`` (default 2), task by task and seed by seed, ours then each
-peer: with the three peers, ours beside td3, then tqc_reach beside tqc_push, so that every run
-shares the machine with one other. Per task and side, the median [IQR] over seeds of wall
-seconds, updates and env steps to solve, and the solved count: a run not solved counts as
+Runs go in waves of ``--parallel`` (default 2), task by task and seed by seed, our variants
+then each peer, so that every run shares the machine with one other. Per task and side, the
+median [IQR] over seeds of wall and CPU seconds, updates and env steps to solve, and the
+solved count: a run not solved counts as
 slower than any solved one, and a quantile that falls on (or between) unsolved runs is null.
 Prints the table and writes ``reports/bench/peer.json`` with every run, the settings and the
 machine (cpu count, platform, load average before and after); ``--page DIR`` also writes the
 tables as ``DIR/README.md``, a results page. Each run is appended to ``<out>.runs.jsonl`` as
-it ends, so the same command again (after a kill, or with more tasks, seeds or peers) runs
-only what is missing, and invocations of other tasks, seeds or peers may share one ``--out``
-at once; runs made with other settings (every peer's in PEERS among them) are never mixed in.
+it ends, with the settings of its side (a peer's values and budget, or a variant's
+overrides and epochs), so the same command again (after a kill, or with more tasks, seeds,
+peers or variants) runs only what is missing, invocations of other tasks, seeds or sides may
+share one ``--out`` at once, and a run is used again only where its side's settings are
+still the same: a new variant, or a peer changed, leaves every other side's runs in use.
 """
 
 from __future__ import annotations
@@ -88,7 +92,7 @@ SEEDS = [0, 1, 2]
 OURS = ["agent=her_td3"]
 # Added to the app's overrides unless --ours sets the key: what is trained stays the same.
 OURS_FIXED = ["evaluate=false", "progress_bar=false"]
-METRICS = ("wall_s", "updates", "env_steps")
+METRICS = ("wall_s", "cpu_s", "updates", "env_steps")
 
 # Each algo: the module its class is in (the package whose version the page gives), the class.
 ALGOS = {"td3": ("stable_baselines3", "TD3"), "tqc": ("sb3_contrib", "TQC")}
@@ -215,10 +219,12 @@ def make_env(task: str):
     return env
 
 
-def solve_callback(eval_env, eval_every: int, eval_episodes: int, threshold: float, eval_seed: int):
+def solve_callback(
+    eval_env, eval_every: int, eval_episodes: int, threshold: float, eval_seed: int, max_cpu_s: float | None = None
+):
     """An SB3 callback: every ``eval_every`` env steps the test success of the deterministic
-    policy; stops ``learn`` once it reaches ``threshold``. Times training with its evaluations,
-    and the evaluations alone."""
+    policy; stops ``learn`` once it reaches ``threshold``, or once training has spent
+    ``max_cpu_s`` CPU seconds. Times training with its evaluations, and the evaluations alone."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class SolveCallback(BaseCallback):
@@ -227,16 +233,24 @@ def solve_callback(eval_env, eval_every: int, eval_episodes: int, threshold: flo
             self.curve: list[dict] = []
             self.solved: dict | None = None
             self.eval_s = 0.0
-            self.start = 0.0
+            self.start = self.cpu_start = 0.0
             self.seeded = False
+            self.capped = False
 
         def _on_training_start(self) -> None:
-            self.start = time.perf_counter()
+            self.start, self.cpu_start = time.perf_counter(), time.process_time()
 
         def elapsed_s(self) -> float:
             return time.perf_counter() - self.start
 
+        def cpu_s(self) -> float:
+            """This process's CPU seconds since training began (one torch thread: the run's own)."""
+            return time.process_time() - self.cpu_start
+
         def _on_step(self) -> bool:
+            if max_cpu_s is not None and self.cpu_s() > max_cpu_s:
+                self.capped = True
+                return False
             if self.num_timesteps % eval_every:
                 return True
             point = {"env_steps": int(self.num_timesteps), "updates": int(self.model._n_updates)}
@@ -244,6 +258,7 @@ def solve_callback(eval_env, eval_every: int, eval_episodes: int, threshold: flo
             point["test_success"] = self.evaluate()
             self.eval_s += time.perf_counter() - began
             point["wall_s"], point["eval_s"] = round(self.elapsed_s(), 3), round(self.eval_s, 3)
+            point["cpu_s"] = round(self.cpu_s(), 3)
             self.curve.append(point)
             if point["test_success"] >= threshold:
                 self.solved = point
@@ -274,6 +289,7 @@ def peer_run(
     budget: int = 30_000,
     eval_every: int = 1000,
     eval_episodes: int = 10,
+    max_cpu_s: float | None = None,
     **hyperparams: Any,
 ) -> dict:
     """Train the peer ``peer`` (PEERS: its algo + HerReplayBuffer) with ``model.learn`` until
@@ -299,9 +315,9 @@ def peer_run(
         action_noise=noise,
         **copy.deepcopy(settings),  # SB3 writes into policy_kwargs (use_sde): PEERS stays as it is
     )
-    callback = solve_callback(eval_env, eval_every, eval_episodes, threshold, seed + EVAL_SEED_OFFSET)
+    callback = solve_callback(eval_env, eval_every, eval_episodes, threshold, seed + EVAL_SEED_OFFSET, max_cpu_s)
     model.learn(total_timesteps=budget, callback=callback)
-    wall = callback.elapsed_s()
+    wall, cpu = callback.elapsed_s(), callback.cpu_s()
     env.close()
     eval_env.close()
     solved = callback.solved or {}
@@ -310,8 +326,11 @@ def peer_run(
         "task": task,
         "seed": seed,
         "budget_env_steps": budget,
+        "max_cpu_s": max_cpu_s,
+        "stopped_at_cpu_cap": callback.capped,
         "solved": {"threshold": threshold, **{k: solved.get(k) for k in (*METRICS, "eval_s")}},
         "wall_s": round(wall, 3),
+        "cpu_s": round(cpu, 3),
         "eval_s": round(callback.eval_s, 3),
         "env_steps": int(model.num_timesteps),
         "updates": int(model._n_updates),
@@ -361,10 +380,11 @@ def ours_overrides(task: str, seed: int, threshold: float, epochs: int, ours: li
     ]
 
 
-def ours_run(task: str, seed: int, threshold: float, epochs: int, ours: list[str]) -> dict:
-    """One run of the app in a scratch directory; an app that fails gives a record with its error."""
+def ours_run(side: str, task: str, seed: int, threshold: float, epochs: int, ours: list[str]) -> dict:
+    """One run of the app (the variant ``side``) in a scratch directory; an app that fails
+    gives a record with its error."""
     overrides = ours_overrides(task, seed, threshold, epochs, ours)
-    record: dict[str, Any] = {"side": "ours", "task": task, "seed": seed, "overrides": overrides}
+    record: dict[str, Any] = {"side": side, "task": task, "seed": seed, "overrides": overrides}
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
@@ -433,7 +453,8 @@ def run_line(record: dict) -> str:
     elif s["env_steps"] is None:
         outcome = (
             f"not solved in {record['env_steps']} env steps, {record['wall_s']:.0f} s "
-            f"(final test success {record['final_test_success']})"
+            f"(final test success {record['final_test_success']}"
+            + (f"; stopped at the {record['max_cpu_s']:g} CPU s cap)" if record.get("stopped_at_cpu_cap") else ")")
         )
     else:
         outcome = f"solved in {s['wall_s']:.1f} s, {s['updates']} updates, {s['env_steps']} env steps"
@@ -441,10 +462,11 @@ def run_line(record: dict) -> str:
 
 
 def run_job(job: tuple[str, dict]) -> dict:
-    """One run: ``job`` is its side ("ours" or a peer's name) and the run's kwargs."""
+    """One run: ``job`` is its side (a variant of ours, or a peer's name) and the run's kwargs
+    (ours: with the app's overrides under "ours")."""
     side, kwargs = job
-    if side == "ours":
-        return ours_run(**kwargs)
+    if "ours" in kwargs:
+        return ours_run(side, **kwargs)
     try:
         return peer_run(side, **kwargs)
     except Exception as error:  # one failed run is reported with the others, not the end of them all
@@ -452,34 +474,48 @@ def run_job(job: tuple[str, dict]) -> dict:
         return record | failed(kwargs["threshold"], f"{type(error).__name__}: {error}")
 
 
-def load_finished(path: Path, settings: dict) -> list[dict]:
-    """The runs an earlier invocation with the same ``settings`` finished (``path``: the
-    settings on its first line, then a run a line); a run of the app that failed is not kept."""
+def side_settings(
+    threshold: float, peer_budget: dict, peers: dict[str, dict], epochs: int, variants: dict[str, list[str]]
+) -> dict[str, dict]:
+    """What makes each side's runs what they are: a run in the log is used again only under
+    the same settings of its own side, so that a new variant of ours, or a peer changed, leaves
+    every other side's runs in use."""
+    settings = {
+        name: {"threshold": threshold, "peer_budget": peer_budget, "peer": peer} for name, peer in peers.items()
+    }
+    return settings | {
+        name: {"threshold": threshold, "epochs": epochs, "overrides": overrides} for name, overrides in variants.items()
+    }
+
+
+def load_finished(path: Path, settings: dict[str, dict]) -> tuple[list[dict], int]:
+    """The runs earlier invocations finished (``path``: a run a line, each with its side's
+    settings) whose side has ``settings[side]`` now, and how many others the log holds (of
+    other settings, or an app that failed, which runs again)."""
     if not path.exists():
-        return []
-    lines = path.read_text().splitlines()
-    if lines and json.loads(lines[0]) != {"settings": settings}:
-        raise SystemExit(f"{path} holds runs made with other settings: remove it, or give another --out")
-    records = []
-    for line in lines[1:]:
+        return [], 0
+    records, others = [], 0
+    for line in path.read_text().splitlines():
         try:
             record = json.loads(line)
         except json.JSONDecodeError:  # the line a kill cut short
-            break
-        if "error" not in record:
+            others += 1
+            continue
+        side = record.get("side")
+        if side in settings and record.get("side_settings") == settings[side] and "error" not in record:
             records.append(record)
-    return records
+        else:
+            others += 1
+    return records, others
 
 
-def append_finished(path: Path, settings: dict, record: dict) -> None:
-    """One finished run onto ``path``, under a lock: invocations with other tasks or seeds may
-    share one log and run at once."""
+def append_finished(path: Path, record: dict) -> None:
+    """One finished run (with its ``side_settings``) onto ``path``, under a lock: invocations
+    with other tasks, seeds or sides may share one log and run at once."""
     import fcntl
 
     with path.open("a") as log:
         fcntl.flock(log, fcntl.LOCK_EX)
-        if log.seek(0, os.SEEK_END) == 0:
-            log.write(json.dumps({"settings": settings}) + "\n")
         log.write(json.dumps(record) + "\n")
 
 
@@ -517,84 +553,160 @@ def _peer_settings(name: str, peer: dict) -> str:
     )
 
 
-def _columns(summary: dict) -> list[str]:
-    """One side's cells in the page's time-to-solve table."""
-    return [f"{summary['solved']} / {summary['runs']}", *(cell(summary[metric]) for metric in METRICS)]
+# The page's tables, one per metric: (heading, metric or None for the solved count, what it is).
+PAGE_TABLES = (
+    ("Solved seeds", None, "runs whose test success reached the threshold"),
+    ("Updates to solve", "updates", "gradient updates when first solved"),
+    ("Env steps to solve", "env_steps", "env steps when first solved, evaluations not counted"),
+    ("CPU seconds to solve", "cpu_s", "the run's CPU seconds when first solved, evaluations included"),
+    ("Wall seconds to solve", "wall_s", "wall seconds when first solved, evaluations included"),
+)
 
 
-def ratio(summary: dict[str, dict], peers: list[str]) -> str:
-    """The best peer's median wall seconds over ours, naming that peer; '-' where ours or every
-    peer's median is unsolved."""
-    walls = {p: summary[p]["wall_s"]["median"] for p in peers if summary[p]["wall_s"]["median"] is not None}
-    ours = summary["ours"]["wall_s"]["median"]
-    if not walls or not ours:
+def best(summary: dict[str, dict], sides: list[str], metric: str) -> tuple[str, float] | None:
+    """The side of ``sides`` with the lowest median ``metric``, and that median; None where
+    every side's median is unsolved."""
+    medians = {side: summary[side][metric]["median"] for side in sides}
+    solved = {side: value for side, value in medians.items() if value is not None}
+    if not solved:
+        return None
+    side = min(solved, key=solved.__getitem__)
+    return side, solved[side]
+
+
+def ratio(summary: dict[str, dict], ours: list[str], peers: list[str], metric: str) -> str:
+    """The best peer's median ``metric`` over the best of ours, naming both; '-' where every
+    median of either is unsolved."""
+    mine, theirs = best(summary, ours, metric), best(summary, peers, metric)
+    if mine is None or theirs is None:
         return "-"
-    best = min(walls, key=walls.__getitem__)
-    return f"{walls[best] / ours:.1f}x ({best})"
+    return f"{theirs[1] / mine[1]:.1f}x ({theirs[0]} / {mine[0]})"
+
+
+def _cell(summary: dict, metric: str | None) -> str:
+    """One side's cell of a page table: its solved count, or ``metric``'s median [IQR]."""
+    return f"{summary['solved']} / {summary['runs']}" if metric is None else cell(summary[metric])
+
+
+def _final_success(records: list[dict]) -> str:
+    values = [r["final_test_success"] for r in records if r.get("final_test_success") is not None]
+    return f"{np.median(values):.2f}" if values else "-"
+
+
+def _table(heading: str, what: str, sides: list[str], rows: dict[str, list[str]]) -> list[str]:
+    return [
+        f"## {heading}",
+        "",
+        what,
+        "",
+        "| task | " + " | ".join(sides) + " |",
+        "|---" * (1 + len(sides)) + "|",
+        *(f"| {task} | {' | '.join(cells)} |" for task, cells in rows.items()),
+        "",
+    ]
 
 
 def page(report: dict, command: str) -> str:
-    """The report as a results page: how it was made, then time to solve side by side."""
+    """The report as a results page: how it was made, then each metric's table, side by side."""
     peers, budget, ours = report["peers"], report["peer_budget"], report["ours"]
-    sides = ["ours", *peers]
+    variants = list(ours["variants"])
+    sides = [*variants, *peers]
     commits = sorted({r["commit"] for r in report["runs"] if r.get("commit")}) or ["not recorded"]
     lines = [
-        "# Results: the plain SB3 peers against octosweep",
+        "# Results: octosweep against the plain SB3 peers",
         "",
         "Generated by `python -m benchmarks.peer --page`; do not edit by hand.",
         "",
         f"- Command: `{command}`",
         *(_peer_settings(name, peer) for name, peer in peers.items()),
         f"- Every peer: test success of the deterministic policy every {_count(budget['eval_every'])} env steps on "
-        f"{budget['eval_episodes']} episodes; at most {_count(budget['budget'])} env steps; learning_starts at least "
+        f"{budget['eval_episodes']} episodes; at most {_count(budget['budget'])} env steps"
+        + (f" or {budget['max_cpu_s']:,.0f} CPU seconds" if budget.get("max_cpu_s") else "")
+        + "; learning_starts at least "
         "the task's horizon (SB3's `HerReplayBuffer` samples only episodes that have ended).",
-        f"- Ours: `python -m octosweep task=<task> goal_frame=absolute seed=<seed> "
-        f"{' '.join(ours['overrides'])} stop.threshold={report['threshold']} epochs={ours['epochs']}`, "
-        "the task's protocol otherwise; solved at the first epoch whose test success reaches the threshold "
-        "(`stop.patience` epochs in a row).",
+        *(
+            f"- Ours `{name}`: `python -m octosweep task=<task> goal_frame=absolute seed=<seed> "
+            f"{' '.join(overrides)} stop.threshold={report['threshold']} epochs={ours['epochs']}`"
+            for name, overrides in ours["variants"].items()
+        ),
+        "- Ours, every variant: the task's protocol otherwise; solved at the first epoch whose test success reaches "
+        "the threshold (`stop.patience` epochs in a row); updates and env steps are counted at epochs' ends.",
         f"- Seeds {', '.join(map(str, report['seeds']))}; solved means test success >= {report['threshold']}. "
         f"{report['cpu_count']} CPUs ({report['platform']}). {_provenance(report)}",
         f"- Runs made at commit {', '.join(commits)}; page written "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "## Time to solve",
-        "",
         "Median [25th, 75th percentile] over seeds; a run not solved counts as slower than every solved one, "
-        "and a quantile that falls on unsolved runs shows '-'. Wall seconds include each side's evaluations. "
-        "Ratio: the best peer's median wall seconds (the lowest, that peer named) over ours.",
+        "and a quantile that falls on unsolved runs shows '-'.",
         "",
-        "| task | "
-        + " | ".join(f"{c}, {side}" for side in sides for c in ("solved", "wall s", "updates", "env steps"))
-        + " | ratio |",
-        "|---" * (2 + 4 * len(sides)) + "|",
     ]
-    for task, summary in report["summary"].items():
-        cells = [c for side in sides for c in _columns(summary[side])]
-        lines.append(f"| {task} | {' | '.join(cells)} | {ratio(summary, list(peers))} |")
-    lines += ["", "## Runs", "", "```", *(run_line(r) for r in report["runs"]), "```", ""]
+    summaries = report["summary"]
+    for heading, metric, what in PAGE_TABLES:
+        rows = {task: [_cell(summary[side], metric) for side in sides] for task, summary in summaries.items()}
+        lines += _table(heading, what.capitalize() + ".", sides, rows)
+    finals = {
+        task: [_final_success([r for r in report["runs"] if r["task"] == task and r["side"] == side]) for side in sides]
+        for task in summaries
+    }
+    lines += _table("Final test success", "Median over seeds of the last evaluation's success.", sides, finals)
+    lines += [
+        "## The best of ours against the best peer",
+        "",
+        "Per task and metric, the best peer's median over the best variant of ours (each named): above 1, ours "
+        "needs less.",
+        "",
+        "| task | updates | CPU s | wall s |",
+        "|---|---|---|---|",
+        *(
+            f"| {task} | "
+            + " | ".join(ratio(summary, variants, list(peers), m) for m in ("updates", "cpu_s", "wall_s"))
+            + " |"
+            for task, summary in summaries.items()
+        ),
+        "",
+        "## Runs",
+        "",
+        "```",
+        *(run_line(r) for r in report["runs"]),
+        "```",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.peer", description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=TASKS, help="conf/task names")
     parser.add_argument(
         "--seeds", type=int, nargs="+", default=None, help="default 0 1 2 (the first only with --smoke)"
     )
     parser.add_argument(
         "--peers",
-        nargs="+",
+        nargs="*",
         choices=list(PEERS),
         default=list(PEERS),
         metavar="NAME",
-        help=f"of {', '.join(PEERS)} (default: all)",
+        help=f"of {', '.join(PEERS)} (default: all; none without a name)",
     )
     parser.add_argument("--threshold", type=float, default=0.9, help="test success that counts as solved")
     parser.add_argument("--budget", type=int, default=30_000, help="each peer's env steps per run")
+    parser.add_argument(
+        "--max-cpu-s",
+        type=float,
+        default=None,
+        help="also stop a peer's run after this many CPU seconds (tqc_push's update costs about 0.5 s here)",
+    )
     parser.add_argument("--eval-every", type=int, default=1000, help="the peers' env steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10, help="the peers' episodes per evaluation")
     parser.add_argument("--epochs", type=int, default=30, help="our epochs per run (the task's protocol)")
-    parser.add_argument("--ours", nargs="+", default=OURS, help="our app's overrides (default: agent=her_td3)")
+    parser.add_argument("--ours", nargs="+", default=None, help="our app's overrides (default: agent=her_td3)")
+    parser.add_argument(
+        "--variant",
+        nargs="+",
+        action="append",
+        metavar="NAME OVERRIDE",
+        help="a variant of ours, by name, and its app overrides (repeat for several; instead of --ours)",
+    )
     parser.add_argument(
         "--parallel", type=int, default=2, help="runs at once (default 2: ours beside a peer, the peers in pairs)"
     )
@@ -608,6 +720,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="the report (default reports/bench/peer.json)")
     parser.add_argument("--page", type=Path, default=None, help="also write the tables as DIR/README.md")
     args = parser.parse_args()
+    if args.variant and args.ours:
+        parser.error("give --ours or --variant, not both")
+    names = [v[0] for v in args.variant or []]
+    bad = [n for n in names if "=" in n or n in PEERS or names.count(n) > 1]
+    if bad:
+        parser.error(f"each --variant starts with a name of its own, not a peer's, another's or an override: {bad[0]}")
+    variants = {v[0]: v[1:] for v in args.variant} if args.variant else {"ours": args.ours or OURS}
     out = args.out or (OUT.parent / "smoke" / OUT.name if args.smoke else OUT)
     seeds = args.seeds or SEEDS
     chosen = list(dict.fromkeys(args.peers))
@@ -621,7 +740,9 @@ def main() -> None:
         hyperparams = {name: {"learning_starts": "T + 1", **SMOKE_PEERS.get(name, {})} for name in PEERS}
         ours_extra = SMOKE_OURS
         args.epochs = 1
-    ours = [*args.ours, *ours_extra]
+    if args.max_cpu_s is not None:  # only when given, so that runs made before the option stay in use
+        peer_budget["max_cpu_s"] = args.max_cpu_s
+    variants = {name: [*overrides, *ours_extra] for name, overrides in variants.items()}
     peers = peers_as_run(hyperparams)
 
     jobs = []
@@ -629,21 +750,19 @@ def main() -> None:
         per_task = smoke_budget(task) if args.smoke else {}
         for seed in seeds:
             run = {"task": task, "seed": seed, "threshold": args.threshold}
-            jobs.append(("ours", {**run, "epochs": args.epochs, "ours": ours}))
+            jobs += [(name, {**run, "epochs": args.epochs, "ours": ours}) for name, ours in variants.items()]
             jobs += [(name, {**run, **peer_budget, **hyperparams.get(name, {}), **per_task}) for name in chosen]
-    # Every peer's settings, chosen or not: invocations of other --peers may share the runs log.
-    settings = {
-        "threshold": args.threshold,
-        "peer_budget": peer_budget,
-        "peers": peers,
-        "ours": {"epochs": args.epochs, "overrides": ours},
-    }
+    settings = side_settings(args.threshold, peer_budget, peers, args.epochs, variants)
     out.parent.mkdir(parents=True, exist_ok=True)
     finished_log = out.with_suffix(".runs.jsonl")
-    finished = {(r["side"], r["task"], r["seed"]): r for r in load_finished(finished_log, settings)}
+    kept, others = load_finished(finished_log, settings)
+    finished = {(r["side"], r["task"], r["seed"]): r for r in kept}
     todo = [job for job in jobs if (job[0], job[1]["task"], job[1]["seed"]) not in finished]
-    if finished:
-        print(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {finished_log}; running the other {len(todo)}")
+    if finished or others:
+        print(
+            f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {finished_log} ({others} other lines there: "
+            f"other settings, sides or failed runs); running the other {len(todo)}"
+        )
     load_before = os.getloadavg()
     commit = source_commit()
     # Waves of --parallel jobs: with 2, ours and a peer, or two peers, start and end together.
@@ -652,7 +771,8 @@ def main() -> None:
             for record in pool.map(run_job, todo[start : start + args.parallel]):
                 record["commit"] = commit
                 record["load_average"] = os.getloadavg()[0]  # what else ran beside it, at its end
-                append_finished(finished_log, settings, record)
+                record["side_settings"] = settings[record["side"]]
+                append_finished(finished_log, record)
                 finished[(record["side"], record["task"], record["seed"])] = record
                 print(run_line(record), flush=True)
     records = [finished[(side, job["task"], job["seed"])] for side, job in jobs]
@@ -660,7 +780,7 @@ def main() -> None:
     summaries = {
         task: {
             side: summarize([r for r in records if r["task"] == task and r["side"] == side])
-            for side in ("ours", *chosen)
+            for side in (*variants, *chosen)
         }
         for task in args.tasks
     }
@@ -671,7 +791,7 @@ def main() -> None:
         "smoke": args.smoke,
         "peers": {name: {**peers[name], "library": library(peers[name]["algo"])} for name in chosen},
         "peer_budget": peer_budget,
-        "ours": {"epochs": args.epochs, "overrides": ours},
+        "ours": {"epochs": args.epochs, "variants": variants},
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
         "load_average_before": load_before,

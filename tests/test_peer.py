@@ -19,6 +19,8 @@ from benchmarks.peer import (
     peer_run,
     peers_as_run,
     read_result,
+    run_line,
+    side_settings,
     summarize,
     table,
 )
@@ -57,7 +59,8 @@ def check_record(record: dict, peer: str, threshold: float) -> None:
     assert record["side"] == peer and record["task"] == "random_direction" and record["seed"] == 0
     assert record["settings"]["algo"] == PEERS[peer]["algo"]
     assert record["settings"]["action_noise_std"] == PEERS[peer]["action_noise_std"]
-    assert set(record["solved"]) == {"threshold", "wall_s", "updates", "env_steps", "eval_s"}
+    assert set(record["solved"]) == {"threshold", "wall_s", "cpu_s", "updates", "env_steps", "eval_s"}
+    assert 0 < record["cpu_s"]  # this process's CPU, a torch thread's, while it trained
     assert record["solved"]["threshold"] == threshold
     assert [p["env_steps"] for p in record["curve"]] == [20 * (i + 1) for i in range(len(record["curve"]))]
     assert all(0 <= p["test_success"] <= 1 for p in record["curve"])
@@ -78,6 +81,7 @@ def test_a_solved_peer_run_stops_at_the_evaluation_that_solved_it(peer):
     assert (solved["env_steps"], solved["updates"]) == (first["env_steps"], first["updates"]) == (20, 0)
     assert solved["updates"] == record["updates"]
     assert solved["wall_s"] == first["wall_s"] > 0 and solved["eval_s"] == first["eval_s"] > 0
+    assert solved["cpu_s"] == first["cpu_s"] > 0
 
 
 @pytest.mark.parametrize("peer", TINY_PEERS)
@@ -91,8 +95,24 @@ def test_an_unsolved_peer_run_uses_its_whole_budget(peer):
     assert all(v is None for k, v in record["solved"].items() if k != "threshold")
 
 
+def test_a_peer_run_stops_at_its_cpu_cap():
+    # A cap of 0.05 CPU s ends the run long before its 60 env steps' budget: unsolved, and said so.
+    record = peer_run("td3", "random_direction", seed=0, threshold=1.01, budget=10_000, eval_every=20,
+                      eval_episodes=2, learning_starts=20, max_cpu_s=0.05, **TINY_PEER)  # fmt: skip
+    assert record["stopped_at_cpu_cap"] and record["max_cpu_s"] == 0.05
+    assert 0 < record["env_steps"] < 10_000 and record["cpu_s"] >= 0.05
+    assert record["solved"]["env_steps"] is None
+    assert "stopped at the 0.05 CPU s cap" in run_line(record)
+    uncapped = tiny_peer_run("td3", 1.01)
+    assert not uncapped["stopped_at_cpu_cap"] and uncapped["max_cpu_s"] is None
+
+
 def runs(*solved):
-    return [{"solved": {"wall_s": w, "updates": u, "env_steps": e}} for w, u, e in solved]
+    """Records solved at (wall s, updates, env steps); their CPU seconds are half their wall's."""
+    return [
+        {"solved": {"wall_s": w, "cpu_s": None if w is None else w / 2, "updates": u, "env_steps": e}}
+        for w, u, e in solved
+    ]
 
 
 def test_summary_counts_unsolved_runs_as_slowest():
@@ -121,14 +141,30 @@ def test_summary_counts_unsolved_runs_as_slowest():
 
 
 def test_read_result_with_a_solved_epoch():
-    solved = {"threshold": 0.9, "patience": 1, "epoch": 3, "updates": 120, "env_steps": 2400, "wall_s": 9.25}
+    solved = {
+        "threshold": 0.9,
+        "patience": 1,
+        "epoch": 3,
+        "updates": 120,
+        "env_steps": 2400,
+        "wall_s": 9.25,
+        "cpu_s": 7.5,
+    }
     record = read_result({**RESULT, "solved": solved})
     assert record["solved"] == solved
     assert (record["epochs"], record["wall_s"], record["env_steps"], record["updates"]) == (4, 12.5, 3200, 160)
 
 
 def test_read_result_never_solved_and_before_the_key_existed():
-    unsolved = {"threshold": 0.9, "patience": 1, "epoch": None, "updates": None, "env_steps": None, "wall_s": None}
+    unsolved = {
+        "threshold": 0.9,
+        "patience": 1,
+        "epoch": None,
+        "updates": None,
+        "env_steps": None,
+        "wall_s": None,
+        "cpu_s": None,
+    }
     record = read_result({**RESULT, "solved": unsolved})
     assert record["solved"]["epoch"] is None and record["solved"]["wall_s"] is None
     assert summarize([record])["solved"] == 0
@@ -163,48 +199,69 @@ def test_the_peers_are_rl_zoos_goal_env_settings():
     assert small["td3"] == td3
 
 
-def test_finished_runs_are_read_back_and_runs_of_other_settings_refused(tmp_path):
+def test_finished_runs_are_used_again_only_under_their_own_sides_settings(tmp_path):
     log = tmp_path / "peer.runs.jsonl"
-    settings = {
-        "threshold": 0.9,
-        "peer_budget": {"budget": 100},
-        "peers": peers_as_run({}),
-        "ours": {"epochs": 2, "overrides": ["agent=her_fast"]},
-    }
-    assert load_finished(log, settings) == []
-    done = [{"side": side, "task": "wall_near", "seed": 0, "solved": {"wall_s": 1.0}} for side in ("td3", "tqc_push")]
-    failed = {"side": "ours", "task": "wall_near", "seed": 0, "error": "the app failed (1)"}
-    for record in (done[0], failed, done[1]):
-        append_finished(log, settings, record)
+    variants = {"fast": ["agent=her_fast"], "slide": ["agent=her_fast", "collision=slide"]}
+    settings = side_settings(0.9, {"budget": 100}, peers_as_run({}), 2, variants)
+    assert settings["slide"] == {"threshold": 0.9, "epochs": 2, "overrides": ["agent=her_fast", "collision=slide"]}
+    assert settings["td3"]["peer"] == PEERS["td3"] and settings["td3"]["peer_budget"] == {"budget": 100}
+    assert load_finished(log, settings) == ([], 0)
+    done = [
+        {"side": side, "task": "wall_near", "seed": 0, "solved": {"wall_s": 1.0}, "side_settings": settings[side]}
+        for side in ("td3", "tqc_push", "fast", "slide")
+    ]
+    failed = {"side": "fast", "task": "wall_near", "seed": 1, "error": "the app failed (1)"}
+    for record in (done[0], failed, *done[1:]):
+        append_finished(log, record | ({"side_settings": settings["fast"]} if "error" in record else {}))
     with log.open("a") as f:
         f.write('{"side": "ours", "ta')  # a kill in the middle of a line
-    assert load_finished(log, settings) == done  # the failed run is run again
-    with pytest.raises(SystemExit, match="other settings"):
-        load_finished(log, {**settings, "threshold": 0.8})
-    # a peer's own values are settings too, chosen or not
-    with pytest.raises(SystemExit, match="other settings"):
-        load_finished(log, {**settings, "peers": peers_as_run({"tqc_reach": {"batch_size": 128}})})
+    assert load_finished(log, settings) == (done, 2)  # the failed run runs again
+    # A peer changed: only its own runs go; a variant changed or dropped: only its own.
+    changed = side_settings(0.9, {"budget": 100}, peers_as_run({"tqc_push": {"batch_size": 128}}), 2, variants)
+    assert load_finished(log, changed)[0] == [done[0], done[2], done[3]]
+    fewer = side_settings(0.9, {"budget": 100}, peers_as_run({}), 2, {"slide": variants["fast"]})
+    assert load_finished(log, fewer)[0] == done[:2]
+    # The threshold is every side's.
+    assert load_finished(log, side_settings(0.8, {"budget": 100}, peers_as_run({}), 2, variants)) == ([], 6)
 
 
-def test_page_sets_every_peer_beside_ours_and_the_best_peers_ratio():
-    solved = {"threshold": 0.9, "epoch": 1, "wall_s": 10.0, "updates": 100, "env_steps": 1000}
+def page_cells(lines: list[str], heading: str) -> dict[str, dict[str, str]]:
+    """The table under ``## heading`` as {task: {side: cell}}."""
+    start = lines.index(f"## {heading}")
+    header = next(line for line in lines[start:] if line.startswith("| task"))
+    sides = header.strip("| ").split(" | ")[1:]
+    rows = {}
+    for line in lines[lines.index(header, start) + 2 :]:
+        if not line.startswith("| "):
+            break
+        task, *cells = line.strip("| ").split(" | ")
+        rows[task] = dict(zip(sides, cells, strict=True))
+    return rows
+
+
+def test_page_sets_every_variant_beside_every_peer_and_the_best_against_the_best():
+    solved = {"threshold": 0.9, "epoch": 1, "wall_s": 10.0, "cpu_s": 8.0, "updates": 100, "env_steps": 1000}
     unsolved = dict.fromkeys(solved, None) | {"threshold": 0.9}
     records = [
-        {"side": "ours", "task": "wall_near", "seed": 0, "solved": solved},
+        {"side": "fast", "task": "wall_near", "seed": 0, "solved": solved, "final_test_success": 1.0},
+        {"side": "slide", "task": "wall_near", "seed": 0, "solved": {**solved, "updates": 50, "wall_s": 12.0}},
         {"side": "td3", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 30.0}},
         {"side": "tqc_reach", "task": "wall_near", "seed": 0, "solved": {**solved, "wall_s": 20.0, "updates": 7}},
         {"side": "tqc_push", "task": "wall_near", "seed": 0, "solved": unsolved}
         | {"env_steps": 30000, "wall_s": 900.0, "final_test_success": 0.2},
     ]
-    sides = ("ours", "td3", "tqc_reach", "tqc_push")
+    sides = ("fast", "slide", "td3", "tqc_reach", "tqc_push")
     report = {
         "threshold": 0.9,
         "seeds": [0],
         "peers": {name: {**peer, "library": "sb3 2"} for name, peer in peers_as_run({}).items()},
         "peer_budget": {"budget": 30000, "eval_every": 1000, "eval_episodes": 10},
-        "ours": {"epochs": 75, "overrides": ["agent=her_fast"]},
+        "ours": {
+            "epochs": 75,
+            "variants": {"fast": ["agent=her_fast"], "slide": ["agent=her_fast", "collision=slide"]},
+        },
         "parallel": 1,
-        "ran_now": 4,
+        "ran_now": 5,
         "cpu_count": 2,
         "platform": "Linux",
         "load_average_before": [1.0],
@@ -213,21 +270,25 @@ def test_page_sets_every_peer_beside_ours_and_the_best_peers_ratio():
         "runs": records,
     }
     lines = page(report, "python -m benchmarks.peer --tasks wall_near").splitlines()
-    header = next(line for line in lines if line.startswith("| task"))
-    columns = [f"{c}, {side}" for side in sides for c in ("solved", "wall s", "updates", "env steps")]
-    assert header.strip("| ").split(" | ") == ["task", *columns, "ratio"]
-    row = next(line for line in lines if line.startswith("| wall_near")).strip("| ").split(" | ")
-    assert len(row) == len(header.strip("| ").split(" | "))
-    cells = dict(zip(["task", *columns, "ratio"], row, strict=True))
-    assert cells["wall s, td3"] == "30.0 [30.0, 30.0]" and cells["updates, tqc_reach"] == "7.0 [7.0, 7.0]"
-    assert cells["solved, tqc_push"] == "0 / 1" and cells["wall s, tqc_push"] == "- [-, -]"
-    assert cells["ratio"] == "2.0x (tqc_reach)"  # the fastest peer's 20 s over our 10 s
-    settings = {name: next(line for line in lines if line.startswith(f"- Peer `{name}`")) for name in sides[1:]}
+    assert "`python -m benchmarks.peer --tasks wall_near`" in lines[4]
+    assert any(line.startswith("- Ours `slide`:") and "agent=her_fast collision=slide" in line for line in lines)
+    assert list(page_cells(lines, "Solved seeds")["wall_near"]) == list(sides)
+    assert page_cells(lines, "Solved seeds")["wall_near"]["tqc_push"] == "0 / 1"
+    assert page_cells(lines, "Wall seconds to solve")["wall_near"]["td3"] == "30.0 [30.0, 30.0]"
+    assert page_cells(lines, "Updates to solve")["wall_near"]["tqc_reach"] == "7.0 [7.0, 7.0]"
+    assert page_cells(lines, "CPU seconds to solve")["wall_near"]["fast"] == "8.0 [8.0, 8.0]"
+    assert page_cells(lines, "Wall seconds to solve")["wall_near"]["tqc_push"] == "- [-, -]"
+    final = page_cells(lines, "Final test success")["wall_near"]
+    assert (final["fast"], final["tqc_push"], final["slide"]) == ("1.00", "0.20", "-")
+    best = lines[lines.index("## The best of ours against the best peer") :]
+    row = next(line for line in best if line.startswith("| wall_near")).strip("| ").split(" | ")
+    # updates: tqc_reach's 7 over slide's 50; CPU: a tie at 8; wall: tqc_reach's 20 over fast's 10
+    assert row == ["wall_near", "0.1x (tqc_reach / slide)", "1.0x (td3 / fast)", "2.0x (tqc_reach / fast)"]
+    settings = {name: next(line for line in lines if line.startswith(f"- Peer `{name}`")) for name in sides[2:]}
     assert "`TD3`" in settings["td3"] and "256 x 256 x 256" in settings["td3"] and "noise std 0.2" in settings["td3"]
     assert "FetchReach-v1" in settings["tqc_reach"] and "n_critics 1" in settings["tqc_reach"]
     assert "batch 2048" in settings["tqc_push"] and "after 100 steps" in settings["tqc_push"]
-    assert all("no action noise" in settings[name] and "ent_coef auto" in settings[name] for name in sides[2:])
-    assert "`python -m benchmarks.peer --tasks wall_near`" in lines[4]
+    assert all("no action noise" in settings[name] and "ent_coef auto" in settings[name] for name in sides[3:])
 
 
 def test_the_peer_runs_where_the_observation_is_empty():
