@@ -41,6 +41,8 @@ TUNERS: dict[str, list[str]] = {
         "hydra.sweeper.pruner.n_startup_trials=10",
         "hydra.sweeper.pruner.n_warmup_steps=6",
         "hydra.sweeper.seeds_per_trial=1",
+        "hydra.sweeper.sampler.prior_width=null",  # its draws are uniform
+        "hydra.sweeper.sampler.prior_choice=null",
     ],
 }
 DEFAULT_TUNERS = ("random", "tpe", "tpe_hyperband", "zoo")

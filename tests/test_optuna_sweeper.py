@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from wsgiref.util import setup_testing_defaults
 
+import numpy as np
 import optuna
 import pandas as pd
 import pytest
@@ -25,8 +26,14 @@ from optuna.trial import TrialState
 from optuna_toy_app import objective, sweep_command, sweep_env
 
 from hydra_plugins.octosweep_optuna_sweeper._impl import counted, spent_cpu_s, trial_outcome
-from hydra_plugins.octosweep_optuna_sweeper._sampler import TrialSeededRandomSampler, TrialSeededTPESampler
+from hydra_plugins.octosweep_optuna_sweeper._sampler import (
+    TrialSeededPriorSampler,
+    TrialSeededRandomSampler,
+    TrialSeededTPESampler,
+    build_sampler,
+)
 from hydra_plugins.octosweep_optuna_sweeper._search_space import format_value, parse_search_space
+from hydra_plugins.octosweep_optuna_sweeper.config import SamplerConf
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -168,6 +175,71 @@ def test_a_resumed_tpe_study_does_not_ask_again_for_its_first_params(seeded_per_
 
 
 # --- end to end -----------------------------------------------------------------------
+
+
+def prior_draws(sampler: optuna.samplers.BaseSampler, distribution, n: int = 400, name: str = "k") -> list:
+    study = optuna.create_study(sampler=sampler)
+    return [study.ask({name: distribution}).params[name] for _ in range(n)]
+
+
+def test_prior_draws_lie_around_the_centre_on_each_scale():
+    sampler = TrialSeededPriorSampler(0, {"lr": 1e-3, "eps": 0.3, "batch": 256, "on": True}, width=0.1, choice=0.7)
+    # A log range of 100x: sd 0.1 of it is a factor of 100 ** 0.1 = 1.58; within 2 sd, 95 %.
+    lr = np.log10(prior_draws(sampler, FloatDistribution(1e-4, 1e-2, log=True), name="lr"))
+    assert lr.min() >= -4 and lr.max() <= -2
+    assert abs(np.median(lr) + 3) < 0.05 and 0.92 < np.mean(abs(lr + 3) < 0.4) < 0.98
+    # A linear range, truncated at its low end: every draw inside, more of them above the centre.
+    eps = np.array(prior_draws(sampler, FloatDistribution(0.0, 0.6), name="eps"))
+    assert eps.min() >= 0 and eps.max() <= 0.6 and abs(np.median(eps) - 0.3) < 0.02
+    # Integers on their step grid.
+    batch = prior_draws(sampler, IntDistribution(64, 1024, step=64), name="batch")
+    assert all(isinstance(b, int) and b % 64 == 0 and 64 <= b <= 1024 for b in batch)
+    assert statistics.median(batch) == 256
+    # A choice keeps its centre 70 % of the time, the others share the rest.
+    on = prior_draws(sampler, CategoricalDistribution([True, False]), name="on")
+    assert 0.64 < np.mean(on) < 0.76
+
+
+def test_prior_draws_are_uniform_without_a_centre_or_a_setting():
+    no_centre = TrialSeededPriorSampler(0, {"x": None, "c": "z"}, width=0.01, choice=1.0)
+    x = np.array(prior_draws(no_centre, FloatDistribution(0.0, 1.0), name="x"))
+    assert 0.2 < x.std() < 0.4  # a uniform's 0.29, not a sd of 0.01
+    assert len(set(prior_draws(no_centre, CategoricalDistribution(["a", "b"]), name="c"))) == 2  # "z" is no choice
+    numbers_only = TrialSeededPriorSampler(0, {"c": "a"}, width=0.1, choice=None)
+    assert len(set(prior_draws(numbers_only, CategoricalDistribution(["a", "b"]), name="c"))) == 2
+    # The same trial draws the same values, whichever process asks (as the random sampler's).
+    again = TrialSeededPriorSampler(0, {"x": 0.5}, width=0.1, choice=None)
+    assert prior_draws(again, FloatDistribution(0.0, 1.0), 5, "x") == prior_draws(
+        TrialSeededPriorSampler(0, {"x": 0.5}, width=0.1, choice=None), FloatDistribution(0.0, 1.0), 5, "x"
+    )
+
+
+def test_tpe_starts_from_the_prior_and_bad_prior_settings_are_refused():
+    tpe = build_sampler(SamplerConf(name="tpe", seed=0, n_startup_trials=50, prior_choice=1.0), {"c": "b"})
+    assert set(prior_draws(tpe, CategoricalDistribution(["a", "b", "c"]), 50, "c")) == {"b"}
+    for bad in ({"prior_width": 0.0}, {"prior_choice": 1.5}):
+        with pytest.raises(ValueError, match="prior_"):
+            build_sampler(SamplerConf(**bad))
+
+
+def test_a_search_draws_around_the_composed_configs_values(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    proc = run_sweep(
+        sweep_dir,
+        "hydra.sweeper.n_trials=3",
+        "hydra.sweeper.pruner.name=none",
+        "hydra.sweeper.sampler.prior_width=0.001",
+        "hydra.sweeper.sampler.prior_choice=1.0",
+        "y=0.2",  # a fixed override moves the centre too
+        "+hydra.sweeper.params.x='interval(0, 1)'",
+        "+hydra.sweeper.params.y='interval(0, 1)'",
+        "+hydra.sweeper.params.layers='choice(1, 2, 3)'",
+        "epochs=1",
+    )
+    assert "random draws around the config's values: x=0.5, y=0.2, layers=1" in proc.stderr + proc.stdout
+    for trial in load(sweep_dir).trials:
+        assert trial.params["layers"] == 1
+        assert trial.params["x"] == pytest.approx(0.5, abs=0.01) and trial.params["y"] == pytest.approx(0.2, abs=0.01)
 
 
 def test_random_search_end_to_end(tmp_path):

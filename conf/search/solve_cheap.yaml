@@ -24,6 +24,9 @@ hydra:
     variants: [task=wall_near, task=empty_randomized]
     sampler:
       n_startup_trials: 5
+      # Uniform draws, as when its page was made (solve_hard's draw around her_ddpg's values).
+      prior_width: null
+      prior_choice: null
     params:
       # The agent too (the searched agent.* keys apply on top of its preset).
       agent: choice(her_ddpg, her_td3, her_sac, her_tqc, her_crossq)

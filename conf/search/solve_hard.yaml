@@ -45,6 +45,10 @@ hydra:
       name: tpe
       seed: 0
       n_startup_trials: 10
+      # Its random draws around her_ddpg's values (the composed config's): a number's sd 0.3
+      # of its range, a choice its centre 3 times in 4 (docs/results/solve_hard/NOTES.md).
+      prior_width: 0.3
+      prior_choice: 0.75
     pruner:
       name: hyperband
       step_unit: cpu_s

@@ -20,8 +20,9 @@ import time
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
-from typing import Any, Iterable, Iterator, List, Optional, Sequence
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence
 
 import optuna
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -208,6 +209,19 @@ def _plain(node: Any) -> dict:
     return OmegaConf.to_container(OmegaConf.create(node), resolve=True)
 
 
+def search_centre(config: DictConfig, space: SearchSpace) -> Dict[str, Any]:
+    """Each searched key's value in the composed config (the preset's, with the command line's
+    fixed overrides), where it is a plain value: the centre of a prior's draws."""
+    centre = {}
+    for name in space.distributions:
+        value = OmegaConf.select(config, name, default=None)
+        if isinstance(value, Enum):  # a structured config's enum field, as an override names it
+            value = value.name
+        if isinstance(value, (bool, int, float, str)):
+            centre[name] = value
+    return centre
+
+
 class OptunaSweeperImpl(Sweeper):
     """Hydra sweeper that samples ``params`` with Optuna, ``n_jobs`` trials per launch."""
 
@@ -249,7 +263,8 @@ class OptunaSweeperImpl(Sweeper):
         self.members = trial_members(list(variants or []), self.seeds)
         self.aggregate = aggregate
         self.heartbeat_interval, self.grace_period = heartbeat_interval, grace_period
-        self.sampler = build_sampler(SamplerConf(**_plain(sampler)))
+        self.sampler_conf = SamplerConf(**_plain(sampler))
+        build_sampler(self.sampler_conf)  # its mistakes, before anything runs
         self.pruner_spec = _plain(pruner)
         self.pruner = build_pruner(self.pruner_spec)
         self.params = _plain(params or {})
@@ -270,6 +285,11 @@ class OptunaSweeperImpl(Sweeper):
         self._check_validation()
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
         space = parse_search_space(parser, self.params, arguments)
+        centre = search_centre(self.config, space)
+        sampler = build_sampler(self.sampler_conf, centre)
+        if self.sampler_conf.prior_width is not None or self.sampler_conf.prior_choice is not None:
+            drawn = ", ".join(f"{k}={format_value(v)}" for k, v in centre.items()) or "(no key has one)"
+            log.info(f"Optuna sweeper: random draws around the config's values: {drawn}")
         sweep_dir = Path(self.config.hydra.sweep.dir).absolute()
         sweep_dir.mkdir(parents=True, exist_ok=True)
 
@@ -289,7 +309,7 @@ class OptunaSweeperImpl(Sweeper):
         study = optuna.create_study(
             storage=storage,
             study_name=self.study_name,
-            sampler=self.sampler,
+            sampler=sampler,
             pruner=self.pruner,
             direction=self.direction,
             load_if_exists=True,

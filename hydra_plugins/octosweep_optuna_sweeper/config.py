@@ -16,6 +16,12 @@ class SamplerConf:
     seed: Optional[int] = 0
     # TPE only: random trials before the model takes over.
     n_startup_trials: int = 10
+    # Random draws (random search's, TPE's start-up trials) around what is known: each searched
+    # key's value in the composed config is its centre. A number: a normal of sd prior_width
+    # times its range (on its log scale where tagged log), truncated to it; a choice: its
+    # centre with chance prior_choice. null: uniform (_sampler.TrialSeededPriorSampler).
+    prior_width: Optional[float] = None
+    prior_choice: Optional[float] = None
 
 
 @dataclass
