@@ -50,8 +50,8 @@ PEERS) once:
 Runs go in waves of ``--parallel`` (default 2), task by task and seed by seed, our variants
 then each peer, so that every run shares the machine with one other. Per task and side, the
 median [IQR] over seeds of wall and CPU seconds, updates and env steps to solve, and the
-solved count: a run not solved counts as
-slower than any solved one, and a quantile that falls on (or between) unsolved runs is null.
+solved count: a run not solved counts as slower than any solved one, and a quantile that
+falls on (or between) unsolved runs is null.
 Prints the table and writes ``reports/bench/peer.json`` with every run, the settings and the
 machine (cpu count, platform, load average before and after); ``--page DIR`` also writes the
 tables as ``DIR/README.md``, a results page. Each run is appended to ``<out>.runs.jsonl`` as
