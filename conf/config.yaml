@@ -26,7 +26,7 @@ hydra:
         # Keys that do not change what is trained stay out of the run directory's name, so
         # the same run started again (or by another launcher) finds its directory and resumes.
         exclude_keys: [trial.storage, trial.study_name, trial.number, trial.member, mpi.ranks, mpi.check_every,
-                       resume.on_bad_checkpoint, resume.on_config_change, progress_bar, logger, hydra.launcher, hydra/launcher, hydra/sweeper, experiment, name]
+                       resume.on_bad_checkpoint, resume.on_config_change, progress_bar, logger, transfer, transfer_episodes, hydra.launcher, hydra/launcher, hydra/sweeper, experiment, name]
   run:
     dir: outputs/${name}/${task.name}/${run_dir_name:${hydra:job.override_dirname}}
   sweep:

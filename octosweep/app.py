@@ -30,7 +30,7 @@ from stable_baselines3.common.utils import set_random_seed
 from octosweep import mpi_run
 from octosweep.config import plain, solve_threshold, validate
 from octosweep.distributed import Comm, get_comm, rank_seed
-from octosweep.evaluate import write_episodes
+from octosweep.evaluate import check_transfers, transfer_targets, write_episodes, write_transfers
 from octosweep.files import write_json
 from octosweep.fine_tune import start_from
 from octosweep.identity import reconcile
@@ -55,6 +55,7 @@ def train_app(cfg: DictConfig) -> float | None:
     rank has ended, and reports it (a pruned run included) as a single run would.
     """
     validate(cfg)
+    transfer_targets(cfg)  # a bad target is one line now, not after training
     source_commit()  # cached now: the code that runs is the code at start
     run_dir = RunDir(HydraConfig.get().runtime.output_dir)
     front = mpi_run.world().Get_size() == 1
@@ -66,8 +67,13 @@ def train_app(cfg: DictConfig) -> float | None:
 
 
 def _train_or_skip(cfg: DictConfig, run_dir: RunDir) -> float | None:
-    if run_dir.result() is not None:
+    result = run_dir.result()
+    if result is not None:
         log.info("%s is finished; skipping it", run_dir.path)
+        if cfg.transfer and result["status"] != "pruned":  # targets added since it ended
+            trainer = Trainer.from_run_dir(run_dir)
+            write_transfers(run_dir.path, trainer.agent, cfg)
+            trainer.close()
         reporter = open_trial(cfg.trial, run_dir.path)
         if reporter is not None:  # a re-queued trial: its other seeds' pruning needs this one's curve
             reporter.publish(run_dir.records(), done=True)
@@ -102,6 +108,8 @@ def train(cfg: DictConfig, run_dir: RunDir) -> Comm:
         trainer = Trainer(cfg, comm, seed)
         if not resume(cfg, run_dir, trainer) and cfg.init_from is not None:
             start_from(trainer, cfg.init_from)
+        if comm.rank == 0:
+            check_transfers(trainer.agent, cfg)
         reporter = open_trial(cfg.trial, run_dir.path) if comm.rank == 0 else None
         if reporter is not None and trainer.records:  # resumed: the trial learns the epochs before
             reporter.publish(trainer.records)
@@ -179,6 +187,8 @@ def finish(
     """Rank 0's end of a run: the evaluation episodes, ``result.json``, and the trial told."""
     if reason != StopReason.pruned and cfg.evaluate and cfg.task.eval_episodes > 0:
         write_episodes(run_dir.path, trainer.agent, cfg, seed)
+    if reason != StopReason.pruned:
+        write_transfers(run_dir.path, trainer.agent, cfg)
     write_json(run_dir.result_json, run_result(cfg, trainer, reason).to_json())
     run_dir.drop_previous()  # only a resume needs the set before
     if reporter is not None:

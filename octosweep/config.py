@@ -13,7 +13,7 @@ import hashlib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any, Mapping, Optional, cast
+from typing import Any, List, Mapping, Optional, cast
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -307,6 +307,13 @@ class Config:
     torch_threads: int = 1
     # Evaluate the final policy and write episodes.parquet.
     evaluate: bool = True
+    # Zero-shot evaluations of the final policy once the run ends, each into
+    # <run dir>/transfer/<target>/ as `python -m octosweep.evaluate ... task=...` writes them:
+    # a target is "task=NAME [task.KEY=VALUE ...]". They change nothing the run trains, and a
+    # finished run given a new one evaluates it without training again.
+    transfer: List[str] = field(default_factory=list)
+    # Episodes per target; null: each target task's eval_episodes.
+    transfer_episodes: Optional[int] = None
     # None: a bar in single runs, none in multiruns.
     progress_bar: Optional[bool] = None
     # Each epoch's progress row also as TensorBoard scalars (step = env_steps): logger=tensorboard.
@@ -371,11 +378,15 @@ def register_schema() -> None:
 
 def compose(*overrides: str) -> DictConfig:
     """The config ``python -m octosweep OVERRIDES`` would run, without running it (for tests,
-    benchmarks and notebooks). Interpolations of ``hydra.*`` keys are not available."""
+    benchmarks, notebooks and the app's transfer targets). Interpolations of ``hydra.*`` keys
+    are not available."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
     register_schema()
+    if GlobalHydra.instance().is_initialized():  # inside the app (its transfer targets): its own Hydra
+        return hydra_compose(config_name="config", overrides=list(overrides))
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return hydra_compose(config_name="config", overrides=list(overrides))
 
@@ -387,6 +398,7 @@ _RANGES: dict[str, tuple[Any, str]] = {
     "torch_threads": (lambda v: v >= 1, ">= 1"),
     "task.max_episode_steps": (lambda v: v >= 1, ">= 1"),
     "task.eval_episodes": (lambda v: v >= 0, ">= 0"),
+    "transfer_episodes": (lambda v: v is None or v >= 1, ">= 1 or null"),
     "agent.actor_lr": (lambda v: v > 0, "> 0"),
     "agent.critic_lr": (lambda v: v > 0, "> 0"),
     "agent.buffer_size": (lambda v: v >= 1, ">= 1"),

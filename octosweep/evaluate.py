@@ -19,6 +19,8 @@ step's ``success`` (:func:`episode_success`).
 from __future__ import annotations
 
 import argparse
+import logging
+import shlex
 import sys
 from pathlib import Path
 from typing import Any, cast
@@ -38,6 +40,8 @@ from octosweep.run_files import EPISODE_COLUMNS
 from octosweep.rundir import RunDir
 from octosweep.seeding import EVAL_STREAM, stream_seed
 from octosweep.trainer import StepRecorder, Trainer, run_rollout
+
+log = logging.getLogger(__name__)
 
 
 class EpisodeRecorder(StepRecorder):
@@ -158,6 +162,47 @@ def check_inputs(agent: Any, env: SB3VectorEnv | gym.Env, task_name: str) -> Non
             raise ValueError(
                 f"task {task_name} gives {key} of shape {theirs[key].shape}, the policy reads {ours[key].shape}"
             )
+
+
+def transfer_targets(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
+    """The run's ``transfer`` targets, each as its folder in ``transfer/`` and the run's
+    config with the target's task; a ValueError for one that is not ``task=NAME
+    [task.KEY=VALUE ...]`` or does not compose."""
+    targets = []
+    for text in cfg.transfer:
+        overrides = shlex.split(text)
+        if (
+            not overrides
+            or not overrides[0].startswith("task=")
+            or not all(_is_task_key(o.partition("=")[0]) for o in overrides)
+        ):
+            raise ValueError(f"transfer: a target is 'task=NAME [task.KEY=VALUE ...]', got {text!r}")
+        target = cfg.copy()
+        target.task = target_task(overrides)
+        targets.append((target_name(target.task.name, overrides), target))
+    return targets
+
+
+def check_transfers(agent: Any, cfg: DictConfig) -> None:
+    """A ValueError, before training, for a ``transfer`` target whose observations the agent
+    cannot read."""
+    for _, target in transfer_targets(cfg):
+        env = make_vector_env(target, 1)
+        try:
+            check_inputs(agent, env, target.task.name)
+        finally:
+            env.close()
+
+
+def write_transfers(run_dir: Path, agent: Any, cfg: DictConfig) -> None:
+    """The zero-shot evaluations of ``cfg.transfer`` that ``run_dir/transfer/`` lacks, as
+    :func:`main` writes them (the run's seed, ``transfer_episodes`` or the target's own)."""
+    for name, target in transfer_targets(cfg):
+        out = run_dir / "transfer" / name
+        if (out / "evaluation.json").exists():
+            continue
+        success = write_episodes(out, agent, target, int(cfg.seed), cfg.transfer_episodes, zero_shot=True)
+        log.info("zero-shot on %s: success rate %.3f (%s)", name, success, out)
 
 
 def target_name(task_name: str, overrides: list[str]) -> str:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import TINY, run_job
+from conftest import TINY, run_app, run_job
 
 import envs
 from analysis.load import load_runs
@@ -213,3 +214,57 @@ def test_a_bad_target_is_one_line(tmp_path, capsys, settings, message):
     err = capsys.readouterr().err
     # The error's one line (argparse's usage line before it, for a mistake in the arguments).
     assert code == 2 and message in err.strip().splitlines()[-1] and "Traceback" not in err
+
+
+# --- transfer targets of a run (the `transfer` key) ---------------------------------------
+
+NEAR = "task=wall_near task.max_episode_steps=8"
+
+
+def test_a_run_evaluates_its_transfer_targets_as_the_command_does(tmp_path):
+    run = tmp_path / "run"
+    run_job(run, *TINY, "task=empty_randomized", "epochs=1", "evaluate=false", f"transfer=['{NEAR}']",
+            "transfer_episodes=3")  # fmt: skip
+    near = run / "transfer" / "WallNear"
+    by_the_run = pd.read_parquet(near / "episodes.parquet")
+    assert json.loads((near / "evaluation.json").read_text())["n_episodes"] == 3
+    assert sorted(by_the_run.episode.unique()) == [0, 1, 2] and by_the_run.t.max() <= 7
+    assert main([f"run_dir={run}", *NEAR.split(), "episodes=3"]) == 0  # the same folder, written again
+    pd.testing.assert_frame_equal(pd.read_parquet(near / "episodes.parquet"), by_the_run)
+
+    # A target added to the finished run: evaluated without training again, the others kept.
+    progress, written = (run / "progress.csv").read_text(), (near / "episodes.parquet").stat().st_mtime_ns
+    run_job(run, *TINY, "task=empty_randomized", "epochs=1", "evaluate=false",
+            f"transfer=['{NEAR}','task=empty_deterministic']", "transfer_episodes=3")  # fmt: skip
+    assert (run / "progress.csv").read_text() == progress
+    assert (near / "episodes.parquet").stat().st_mtime_ns == written
+    assert json.loads((run / "transfer" / "EmptyDeterministic" / "evaluation.json").read_text())["n_episodes"] == 3
+
+
+@pytest.mark.parametrize(
+    "target, message",
+    [
+        ("office", "a target is 'task=NAME [task.KEY=VALUE ...]', got 'office'"),
+        ("task=wall_near seed=3", "a target is 'task=NAME [task.KEY=VALUE ...]', got 'task=wall_near seed=3'"),
+        ("task=nowhere", "bad target 'task=nowhere'"),
+        ("task=office", "task Office gives observation of shape (130,), the policy reads (26,)"),
+    ],
+)
+def test_a_bad_transfer_target_stops_the_run_before_it_trains(tmp_path, target, message):
+    run = tmp_path / "run"
+    with pytest.raises(ValueError, match=re.escape(message)):
+        run_job(run, *TINY, "epochs=1", f"transfer=['{target}']")
+    assert not (run / "progress.csv").exists()
+
+
+def test_the_app_process_evaluates_a_transfer_target(tmp_path):
+    # In a process the app's own Hydra composes the target (in-process tests compose it apart).
+    run = tmp_path / "run"
+    run_app(*TINY, "task=empty_randomized", "epochs=1", "evaluate=false", f"transfer=['{NEAR}']",
+            "transfer_episodes=2", f"hydra.run.dir={run}")  # fmt: skip
+    assert json.loads((run / "transfer" / "WallNear" / "evaluation.json").read_text())["n_episodes"] == 2
+    bad = run_app(*TINY, "epochs=1", "transfer=[office]", f"hydra.run.dir={tmp_path / 'bad'}", check=False)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "octosweep: error: transfer: a target is 'task=NAME [task.KEY=VALUE ...]', got 'office'"
+    ]
