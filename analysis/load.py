@@ -324,9 +324,10 @@ _NON_CONFIG = (
 # goal frame or agent), in label order.
 VARIANT_KEYS = ("agent", "reward_type", "observation_type", "goal_frame", "protocol.episode_end")
 # Config keys that differ between runs without making them different experiments (the
-# keys conf/config.yaml keeps out of run directory names, too).
+# keys conf/config.yaml keeps out of run directory names, too). A map's seed is no such key:
+# the buildings a policy trained on (task.kwargs.map.seed) are its training distribution.
 _NOT_A_VARIANT = re.compile(
-    r"^(seed|trial\.|hydra\.|run_dir|output_dir|mpi\.|resume\.|progress_bar$|logger$|torch_threads$|name$)|(\.|^)seed$"
+    r"^(seed$|trial\.|hydra\.|run_dir|output_dir|mpi\.|resume\.|progress_bar$|logger$|torch_threads$|name$|transfer)"
 )
 
 

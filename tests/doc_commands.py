@@ -65,6 +65,11 @@ TINY_GRID = {
         "goal_curriculum",
     )
 }
+# Two of its six cells (every run evaluates four transfer targets), quoted for the shell and Hydra.
+TINY_GRID["buildings_ablation"] = [
+    "hydra.sweeper.params.seed=0",
+    "\"hydra.sweeper.params.ablation='base,one_building'\"",
+]
 PG_EXAMPLE_URL = "postgresql+psycopg2://user@host/db"
 # Commands shown but not run here: (pattern, reason).
 NOT_RUN = [

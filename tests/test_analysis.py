@@ -264,6 +264,23 @@ def test_a_key_null_in_some_runs_and_set_in_others_is_a_variant(tmp_path: Path) 
     assert variant["off0"] == variant["off1"] == "null" and variant["on0"] == variant["on1"] == "0.25"
 
 
+def test_the_maps_a_policy_trained_on_are_a_variant_its_seed_and_transfer_targets_are_not(tmp_path: Path) -> None:
+    # The buildings ablation: one building beside 16 (task.kwargs.map.seed), seeds 0 and 1, and
+    # transfer targets added to some runs only.
+    root = tmp_path / "sweep"
+    for seed in range(2):
+        for name, maps in (("one", [0]), ("all", list(range(16)))):
+            run = write_run(root / f"{name}{seed}", [0.0], seed=seed, agent="her_fast")
+            config = yaml.safe_load((run / "config.yaml").read_text())
+            config["task"]["kwargs"]["map"] = {"type": "building", "seed": maps}
+            config["transfer"] = ["task=office"] if seed else []
+            (run / "config.yaml").write_text(yaml.safe_dump(config))
+    runset = load_runs([root])
+    variant = assign_variants(runset.runs, config_keys=runset.config_keys).set_index("run")["variant"]
+    assert variant["one0"] == variant["one1"] == "(0,)"
+    assert variant["all0"] == variant["all1"] == str(tuple(range(16)))
+
+
 def test_load_globs_and_several_roots(sweep: Path, tmp_path: Path) -> None:
     other = tmp_path / "other"
     write_run(other, [0.5], seed=7)
