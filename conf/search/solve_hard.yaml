@@ -45,9 +45,10 @@ hydra:
       name: tpe
       seed: 0
       n_startup_trials: 10
-      # Its random draws around her_ddpg's values (the composed config's): a number's sd 0.3
-      # of its range, a choice its centre 3 times in 4 (docs/results/solve_hard/NOTES.md).
-      prior_width: 0.3
+      # Its random draws keep each choice at her_ddpg's value (the composed config's) 3 times
+      # in 4; numbers uniform in their ranges, already factors of about 2 around her_ddpg's
+      # (docs/results/solve_hard/NOTES.md).
+      prior_width: null
       prior_choice: 0.75
     pruner:
       name: hyperband

@@ -17,7 +17,7 @@ agent.noise_eps: tag(log, interval(0.1, 0.4))              # 0.2
 agent.random_eps: interval(0.15, 0.45)                     # 0.3
 agent.action_l2: tag(log, interval(0.25, 4.0))             # 1
 agent.replay_k: range(2, 9)                                # 4
-agent.n_step: range(1, 3)                                  # 1
+agent.n_step: choice(1, 2)                                 # 1 (a choice: its draws keep her_ddpg's)
 agent.target_update: choice(cycle, step)                   # cycle
 agent.normalize_obs: choice(true, false)                   # true
 agent.clip_target: choice(true, false)                     # true
