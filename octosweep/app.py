@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import shlex
+import signal
 import time
 
 import numpy as np
@@ -178,7 +179,10 @@ def end_preempted(guard: PreemptionGuard, trainer: Trainer) -> None:
     )
     trainer.close()
     trainer.comm.barrier()
-    guard.end_preempted()
+    # MPICH's proxy sends SIGUSR1 to every live rank once one has exited (its failure notice,
+    # pmodels/mpich#1598): a rank that has saved the run must not die of it, or mpiexec's exit
+    # code says "killed by signal 10" where the ranks said "requeue".
+    guard.end_preempted(ignore=(signal.SIGUSR1,) if trainer.comm.size > 1 else ())
 
 
 def finish(

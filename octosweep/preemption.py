@@ -74,13 +74,20 @@ class PreemptionGuard:
         if self._on_signal is not None:
             self._on_signal(signum)
 
-    def end_preempted(self) -> NoReturn:
+    def end_preempted(self, ignore: tuple[int, ...] = ()) -> NoReturn:
         """End the process after the run was saved: call the Python handler that was there
         before ours for the signal that came (submitit's checkpoints and requeues the job,
-        then exits), else (or if it returns) exit with :data:`REQUEUE_EXIT_CODE`."""
+        then exits), else (or if it returns) exit with :data:`REQUEUE_EXIT_CODE`.
+
+        ``ignore``: signals that, where nothing but the default action was there before ours,
+        are ignored from here to the process's end instead of killing it (an MPI rank's
+        SIGUSR1, :func:`octosweep.app.end_preempted`)."""
         signum = self.signum
         previous = self._previous.get(signum) if signum is not None else None
+        defaults = [s for s in ignore if self._previous.get(s, signal.SIG_DFL) == signal.SIG_DFL]
         self.restore()
+        for late in defaults:
+            signal.signal(late, signal.SIG_IGN)
         if signum is not None and callable(previous):
             previous(signum, None)
         raise SystemExit(REQUEUE_EXIT_CODE)

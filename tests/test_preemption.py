@@ -6,6 +6,7 @@ progress.csv of a run never stopped.
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -13,9 +14,10 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import pytest
 from conftest import ROOT, TINY, app_env, run_app, run_job
 
-from octosweep.preemption import REQUEUE_EXIT_CODE
+from octosweep.preemption import REQUEUE_EXIT_CODE, PreemptionGuard
 from octosweep.rundir import RunDir, point_of, read_checkpoint
 
 # Long enough in epochs that a signal sent once the first epoch is saved lands mid-run.
@@ -104,3 +106,29 @@ def test_sigusr2_to_the_front_of_two_ranks_checkpoints_every_rank_and_resumes_ex
     assert sorted(p.name for p in (run_dir / "checkpoints" / "replay").iterdir()) == sorted(
         RunDir(run_dir).replay_chunk(rank, *chunk).name for rank in (0, 1) for chunk in listed
     )
+
+
+def test_a_saved_rank_ignores_late_signals_where_only_the_default_was_there():
+    # MPICH's proxy sends SIGUSR1 to every live rank once one has exited (after its checkpoint,
+    # with the requeue code): the default action would kill a rank that has saved the run too.
+    before = {signum: signal.getsignal(signum) for signum in (signal.SIGUSR1, signal.SIGUSR2)}
+
+    def theirs(signum, frame):  # a handler installed by someone else (submitit's SIGUSR2)
+        pass
+
+    signal.signal(signal.SIGUSR1, signal.SIG_DFL)
+    signal.signal(signal.SIGUSR2, theirs)
+    try:
+        guard = PreemptionGuard().__enter__()
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert guard.signum == signal.SIGTERM
+        with pytest.raises(SystemExit) as stopped:
+            guard.end_preempted(ignore=(signal.SIGUSR1, signal.SIGUSR2))
+        assert stopped.value.code == REQUEUE_EXIT_CODE
+        assert signal.getsignal(signal.SIGUSR1) == signal.SIG_IGN  # the default was there: ignored now
+        assert signal.getsignal(signal.SIGUSR2) is theirs  # someone else's handler stays theirs
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # not asked for: restored
+        os.kill(os.getpid(), signal.SIGUSR1)  # a late copy: nothing happens
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
