@@ -196,7 +196,7 @@ def finish(
     write_json(run_dir.result_json, run_result(cfg, trainer, reason).to_json())
     run_dir.drop_previous()  # only a resume needs the set before
     if reporter is not None:
-        reporter.finish()
+        reporter.finish(trainer.records)
 
 
 def run_result(cfg: DictConfig, trainer: Trainer, reason: StopReason) -> RunResult:

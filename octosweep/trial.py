@@ -84,17 +84,22 @@ class TrialReporter:
         finished run states its past."""
         if records:
             self._cpu_s = float(records[-1].cpu_s)
-        self._publish(self.curve(records), done)
+        self._publish(self.curve(records, ended=done), done)
 
     def _publish(self, values: Sequence[float], done: bool) -> None:
         self._values = [float(v) for v in values]
         entry: dict[str, Any] = {"values": self._values, "done": bool(done), "cpu_s": self._cpu_s, "run": self.run}
         self._storage.set_trial_system_attr(self.trial._trial_id, member_attr(self.member), entry)
 
-    def curve(self, records: Sequence[EpochRecord]) -> list[float]:
+    def curve(self, records: Sequence[EpochRecord], ended: bool = False) -> list[float]:
         """The member's value at each pruner step its epochs have completed: each epoch's
         test success, or, with a cost as the step, the test success of the last epoch that
-        ended within k x step_size at step k (0 before the first)."""
+        ended within k x step_size at step k (0 before the first).
+
+        ``ended``: the run has stopped (solved, or at its budget), so the step its last epoch
+        fell in is complete too, with that epoch's value: a run never reaches that step's end,
+        and without it a run solved between two steps would stand for its trial with its value
+        before it solved."""
         if self.step_unit == "epoch":
             return [r.test_success for r in records]
         if not records:
@@ -104,6 +109,8 @@ class TrialReporter:
             while last + 1 < len(records) and cost(records[last + 1], self.step_unit) <= k * self.step_size:
                 last += 1
             values.append(records[last].test_success if last >= 0 else 0.0)
+        if ended and cost(records[-1], self.step_unit) > len(values) * self.step_size:
+            values.append(records[-1].test_success)
         return values
 
     def report_records(self, records: Sequence[EpochRecord]) -> None:
@@ -117,9 +124,10 @@ class TrialReporter:
         for step in range(len(self._values) + 1, len(values) + 1):
             self.report(step, values[step - 1])
 
-    def finish(self) -> None:
-        """This member's run has ended: its last value stands for it at every later epoch."""
-        self._publish(self._values, done=True)
+    def finish(self, records: Sequence[EpochRecord]) -> None:
+        """This member's run has ended after ``records``: its last epoch's value stands for
+        it at every later step."""
+        self.publish(records, done=True)
 
     def report(self, epoch: int, value: float) -> None:
         """Record ``value`` as this member's test success at step ``epoch`` (1, 2, ...); raise

@@ -66,7 +66,7 @@ def main(cfg: DictConfig) -> float | None:
         if reporter is not None:
             reporter.report_records(records)
     if reporter is not None:
-        reporter.finish()
+        reporter.finish(records)
     return None if cfg.return_none else value
 
 

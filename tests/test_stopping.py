@@ -83,6 +83,25 @@ def test_pruner_steps_in_cost_count_the_same_cost_whatever_an_epoch_costs(tmp_pa
     assert big.curve(rs[:1]) == [0.0, 0.0]
 
 
+def test_a_run_that_ends_between_two_steps_stands_with_its_last_epoch(tmp_path):
+    # records(): epoch e has cost 10 e updates; steps of 25. A run solved at its third epoch
+    # (30 updates) stops before step 2 (50) ends: its trial must see the 0.9, not the 0.2
+    # of step 1 forever (a solved member counted as unsolved, and a floor cut its trial).
+    from octosweep.jobs import member_attr
+
+    reporter = real_reporter(tmp_path, step_unit="updates", step_size=25)
+    rs = records(0.1, 0.2, 0.9)
+    assert reporter.curve(rs) == [0.2] and reporter.curve(rs, ended=True) == [0.2, 0.9]
+    assert reporter.curve(rs[:2]) == [] and reporter.curve(rs[:2], ended=True) == [0.2]  # ended before step 1
+    reporter.report_records(rs)
+    reporter.finish(rs)
+    entry = reporter.trial.study.trials[0].system_attrs[member_attr(0)]
+    assert entry["values"] == [0.2, 0.9] and entry["done"]
+    # On an epoch's step, or a run that ended on a step's boundary, nothing is added.
+    assert real_reporter(tmp_path / "e").curve(rs, ended=True) == [0.1, 0.2, 0.9]
+    assert reporter.curve(records(0.1, 0.2, 0.3, 0.4, 0.5), ended=True) == [0.2, 0.5]
+
+
 def test_a_bad_pruner_step_unit_is_one_line():
     from octosweep.jobs import build_pruner
 
