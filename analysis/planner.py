@@ -130,6 +130,18 @@ _SQRT2, _SQRT3 = float(np.sqrt(2.0)), float(np.sqrt(3.0))
 _EDGE_BATCH = 1 << 20  # segment tests per batch: 48 MB of end points
 
 
+def warm_up_planner() -> None:
+    """One query on a small room, so that numba's compilation of the kernels is not timed as
+    a map's graph build or first query (the benchmarks' timings)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the octree ids)
+
+    room = gym.make("octree/WallNear-v0").unwrapped
+    room.reset(seed=0)
+    VoxelPlanner(room).path_length(room.position, room.goal)
+
+
 PlannerLookup = Callable[[Path], tuple["VoxelPlanner", float]]
 
 

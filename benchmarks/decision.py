@@ -29,10 +29,10 @@ import numpy as np
 import torch as th
 
 import envs  # noqa: F401  (registers the octree ids)
-from analysis.planner import VoxelPlanner
+from analysis.planner import VoxelPlanner, warm_up_planner
 from octosweep.agents import HerAgent
 from octosweep.environment import env_kwargs
-from octosweep.evaluate import check_inputs, target_task
+from octosweep.evaluate import check_inputs, on_target
 from octosweep.run_dir_cli import run_tool
 from octosweep.rundir import RunDir
 from octosweep.trainer import Trainer
@@ -58,15 +58,12 @@ def measure(run_dir: RunDir, target: list[str], episodes: int) -> dict:
     of them; the timings and what the episodes did."""
     trainer = Trainer.from_run_dir(run_dir)
     th.set_num_threads(1)  # the planner's search is one thread too
-    cfg = trainer.cfg.copy()
-    cfg.task = target_task(target)
+    _, cfg = on_target(trainer.cfg, target)
     env = gym.make(cfg.task.id, max_episode_steps=cfg.task.max_episode_steps, **env_kwargs(cfg))
     agent, world = trainer.agent, env.unwrapped
     check_inputs(agent, env, cfg.task.name)
 
-    room = gym.make("octree/WallNear-v0").unwrapped  # warm-up: numba compiles the planner's kernels
-    room.reset(seed=0)
-    VoxelPlanner(room).path_length(room.position, room.goal)
+    warm_up_planner()
     start = time.perf_counter_ns()
     planner = VoxelPlanner(world)
     build_ms = _ms(start)

@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the octree ids)
-from analysis.planner import VoxelPlanner
+from analysis.planner import VoxelPlanner, warm_up_planner
 from tests.test_planner import SlowVoxelPlanner
 
 TARGET_MS = 50.0
@@ -42,7 +42,7 @@ def main() -> None:
     for seed in range(args.queries):
         env.reset(seed=seed)
         pairs.append((world.position, world.goal))
-    VoxelPlanner(gym.make("octree/WallNear-v0").unwrapped).path_length(*pairs[0])  # warm-up: numba's compilation
+    warm_up_planner()
 
     start = time.perf_counter()
     planner = VoxelPlanner(world)

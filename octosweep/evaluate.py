@@ -164,6 +164,15 @@ def check_inputs(agent: Any, env: SB3VectorEnv | gym.Env, task_name: str) -> Non
             )
 
 
+def on_target(cfg: DictConfig, overrides: list[str]) -> tuple[str, DictConfig]:
+    """A run's config flown on another task (``task=NAME [task.KEY=VALUE ...]``): its folder
+    name in ``transfer/`` and the config with the target's task, the run's reward,
+    observation type, goal frame and collision mode kept."""
+    target = cfg.copy()
+    target.task = target_task(overrides)
+    return target_name(target.task.name, overrides), target
+
+
 def transfer_targets(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     """The run's ``transfer`` targets, each as its folder in ``transfer/`` and the run's
     config with the target's task; a ValueError for one that is not ``task=NAME
@@ -177,9 +186,7 @@ def transfer_targets(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
             or not all(_is_task_key(o.partition("=")[0]) for o in overrides)
         ):
             raise ValueError(f"transfer: a target is 'task=NAME [task.KEY=VALUE ...]', got {text!r}")
-        target = cfg.copy()
-        target.task = target_task(overrides)
-        targets.append((target_name(target.task.name, overrides), target))
+        targets.append(on_target(cfg, overrides))
     return targets
 
 
@@ -234,9 +241,8 @@ def main(argv: list[str] | None = None) -> int:
         trainer = Trainer.from_run_dir(run_dir)
         cfg, out = trainer.cfg, run_dir.path
         if target:
-            cfg = cfg.copy()
-            cfg.task = target_task(target)
-            out = run_dir.path / "transfer" / target_name(cfg.task.name, target)
+            name, cfg = on_target(cfg, target)
+            out = run_dir.path / "transfer" / name
         episodes = int(settings["episodes"]) if "episodes" in settings else None
         success = write_episodes(out, trainer.agent, cfg, cfg.seed, episodes, zero_shot=bool(target))
         trainer.close()

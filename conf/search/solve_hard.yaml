@@ -6,6 +6,7 @@
 # prunes on CPU seconds, a floor cuts what shows no success by 120 of them, and the study
 # ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
 # then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
+# Why each setting is what it is: docs/results/solve_hard/NOTES.md.
 #   python -m octosweep -m +search=solve_hard
 #   python -m benchmarks.tuners --search solve_hard --tuners tpe_hyperband --root multirun/solve_hard --page docs/results/solve_hard
 defaults:
@@ -45,9 +46,7 @@ hydra:
       name: tpe
       seed: 0
       n_startup_trials: 10
-      # Its random draws keep each choice at her_ddpg's value (the composed config's) 3 times
-      # in 4; numbers uniform in their ranges, already factors of about 2 around her_ddpg's
-      # (docs/results/solve_hard/NOTES.md).
+      # Random draws keep a choice at the config's (her_ddpg's) value 3 times in 4; numbers uniform.
       prior_width: null
       prior_choice: 0.75
     pruner:
@@ -57,7 +56,7 @@ hydra:
       min_resource: 3     # 30 CPU seconds a run, then 90, then 270
       max_resource: 30
       reduction_factor: 3
-      # No test success at all by 120 CPU seconds a run: cut (her_fast solves WallFar by then).
+      # No test success at all by 120 CPU seconds a run: cut.
       floor: 0.0
       floor_step: 12
     validation:
@@ -65,8 +64,7 @@ hydra:
       baselines:
         her_ddpg: [agent=her_ddpg]
         her_fast: [agent=her_fast]
-      # Room for her_ddpg to solve, no cut relative to the search's best (why 1,000:
-      # docs/results/solve_hard/NOTES.md).
+      # Room for her_ddpg to solve, no cut relative to the search's best.
       overrides: [stop.max_cost=1000, stop.beat_best=null]
       baselines_dir: multirun/solve_hard_baselines
       max_parallel: 2

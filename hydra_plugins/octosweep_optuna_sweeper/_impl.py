@@ -52,7 +52,7 @@ from octosweep.storage import describe, normalized, open_storage
 from octosweep.trial import member_costs, trial_cpu_s
 
 from ._outputs import write_outputs
-from ._sampler import build_sampler
+from ._sampler import build_sampler, check_sampler
 from ._search_space import SearchSpace, format_value, parse_search_space
 from .config import PrunerConf, SamplerConf, ValidationConf
 
@@ -264,7 +264,7 @@ class OptunaSweeperImpl(Sweeper):
         self.aggregate = aggregate
         self.heartbeat_interval, self.grace_period = heartbeat_interval, grace_period
         self.sampler_conf = SamplerConf(**_plain(sampler))
-        build_sampler(self.sampler_conf)  # its mistakes, before anything runs
+        check_sampler(self.sampler_conf)  # its mistakes, before anything runs
         self.pruner_spec = _plain(pruner)
         self.pruner = build_pruner(self.pruner_spec)
         self.params = _plain(params or {})
@@ -287,7 +287,7 @@ class OptunaSweeperImpl(Sweeper):
         space = parse_search_space(parser, self.params, arguments)
         centre = search_centre(self.config, space)
         sampler = build_sampler(self.sampler_conf, centre)
-        if self.sampler_conf.prior_width is not None or self.sampler_conf.prior_choice is not None:
+        if self.sampler_conf.has_prior:
             drawn = ", ".join(f"{k}={format_value(v)}" for k, v in centre.items()) or "(no key has one)"
             log.info(f"Optuna sweeper: random draws around the config's values: {drawn}")
         sweep_dir = Path(self.config.hydra.sweep.dir).absolute()

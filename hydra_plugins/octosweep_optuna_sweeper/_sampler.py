@@ -110,19 +110,25 @@ class TrialSeededTPESampler(optuna.samplers.TPESampler):
         super().before_trial(study, trial)
 
 
-def build_sampler(conf: SamplerConf, centre: Optional[Dict[str, Any]] = None) -> optuna.samplers.BaseSampler:
-    """The sampler ``hydra.sweeper.sampler`` names; with ``conf.prior_width`` or
-    ``conf.prior_choice``, its random draws (all of random search's, TPE's start-up trials)
-    around ``centre`` (:class:`TrialSeededPriorSampler`)."""
+def check_sampler(conf: SamplerConf) -> None:
+    """A ValueError for a prior setting out of its range."""
     if conf.prior_width is not None and not conf.prior_width > 0:
         raise ValueError(f"hydra.sweeper.sampler.prior_width must be > 0 or null, got {conf.prior_width}")
     if conf.prior_choice is not None and not 0 <= conf.prior_choice <= 1:
         raise ValueError(f"hydra.sweeper.sampler.prior_choice must be in [0, 1] or null, got {conf.prior_choice}")
-    prior = conf.prior_width is not None or conf.prior_choice is not None
+
+
+def build_sampler(conf: SamplerConf, centre: Optional[Dict[str, Any]] = None) -> optuna.samplers.BaseSampler:
+    """The sampler ``hydra.sweeper.sampler`` names; with ``conf.prior_width`` or
+    ``conf.prior_choice``, its random draws (all of random search's, TPE's start-up trials)
+    around ``centre`` (:class:`TrialSeededPriorSampler`)."""
+    check_sampler(conf)
     # A prior needs per-trial draws; unseeded, it draws its seed once.
-    seed = conf.seed if conf.seed is not None or not prior else int(np.random.SeedSequence().generate_state(1)[0])
+    seed = conf.seed
+    if seed is None and conf.has_prior:
+        seed = int(np.random.SeedSequence().generate_state(1)[0])
     random = None
-    if prior:
+    if conf.has_prior:
         random = TrialSeededPriorSampler(seed, centre or {}, conf.prior_width, conf.prior_choice)
     if conf.name == "random":
         if random is not None:

@@ -23,6 +23,11 @@ class SamplerConf:
     prior_width: Optional[float] = None
     prior_choice: Optional[float] = None
 
+    @property
+    def has_prior(self) -> bool:
+        """Whether the random draws lie around a centre (prior_width or prior_choice set)."""
+        return self.prior_width is not None or self.prior_choice is not None
+
 
 @dataclass
 class PrunerConf:

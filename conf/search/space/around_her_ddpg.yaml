@@ -1,8 +1,7 @@
 # @package hydra.sweeper.params
 # Every knob that mattered by hand, as factors of about 2 around her_ddpg's values (in
-# comments; her_fast's in brackets), on log scales where a factor is what matters. Wider
-# ranges (factors of 4-10, n-step to 3, polyak from 0.8, gamma from 0.98) put nearly every
-# draw of 18 knobs far from anything that solves WallFar: docs/results/solve_hard/NOTES.md.
+# comments; her_fast's in brackets), on log scales where a factor is what matters. Why these
+# ranges: docs/results/solve_hard/NOTES.md.
 protocol.rollout_share: tag(log, interval(0.1, 1.0))       # 1 (a whole episode a rollout) [0.2]
 protocol.rollouts_per_cycle: tag(log, range(1, 5))         # 2
 protocol.n_batches: tag(log, range(20, 81))                # 40
@@ -17,7 +16,7 @@ agent.noise_eps: tag(log, interval(0.1, 0.4))              # 0.2
 agent.random_eps: interval(0.15, 0.45)                     # 0.3
 agent.action_l2: tag(log, interval(0.25, 4.0))             # 1
 agent.replay_k: range(2, 9)                                # 4
-agent.n_step: choice(1, 2)                                 # 1 (a choice: its draws keep her_ddpg's)
+agent.n_step: choice(1, 2)                                 # 1
 agent.target_update: choice(cycle, step)                   # cycle
 agent.normalize_obs: choice(true, false)                   # true
 agent.clip_target: choice(true, false)                     # true
