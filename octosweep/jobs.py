@@ -163,7 +163,8 @@ class SaveJobReturn(Callback):
 PRUNER_ATTR = "octosweep.pruner"
 # What a pruner step may be: an epoch or a unit of cost (octosweep.config.CostUnit's).
 PRUNER_STEP_UNITS = ("epoch", "wall_s", "cpu_s", "updates", "env_steps")
-# Study user attribute: {"members": [each trial member's overrides], "aggregate": "median" | ...}.
+# Study user attribute: {"members": [each trial member's overrides], "variants": [each member's
+# variant, its overrides but the seed], "aggregate": "median" | ...}.
 MEMBERS_ATTR = "octosweep.members"
 
 
@@ -183,7 +184,8 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
     ``max_resource`` (an int or "auto"), ``reduction_factor``; missing keys take Optuna's
     defaults. Steps are epochs, or ``step_size`` of the cost ``step_unit`` (octosweep.trial).
     With ``floor`` (and ``floor_step``), a trial whose value at a step from ``floor_step`` on
-    is at or below ``floor`` is cut as well, whatever the named pruner says.
+    is at or below ``floor`` is cut as well, whatever the named pruner says; with
+    ``floor_per_variant`` also one whose members of any one variant all show no more.
     """
     import optuna
 
@@ -209,4 +211,6 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
         return pruner
     from octosweep.pruners import FloorPruner
 
-    return FloorPruner(pruner, float(spec["floor"]), int(spec.get("floor_step") or 1))
+    return FloorPruner(
+        pruner, float(spec["floor"]), int(spec.get("floor_step") or 1), bool(spec.get("floor_per_variant"))
+    )

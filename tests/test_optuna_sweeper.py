@@ -430,6 +430,10 @@ def test_a_trial_spans_variants_and_seeds(tmp_path):
         assert t.user_attrs["cpu_s"] == 4 * 2 * 1.0  # 4 members, 2 epochs of epoch_cpu_s
         # The epoch-2 value the pruner saw: the members' mean (the toy curve ends at its value).
         assert t.intermediate_values[2] == pytest.approx(t.value)
+    # What a per-variant floor groups members by (octosweep.pruners.FloorPruner).
+    from octosweep.jobs import MEMBERS_ATTR
+
+    assert load(sweep_dir).user_attrs[MEMBERS_ATTR]["variants"] == ["layers=1", "layers=1", "layers=3", "layers=3"]
 
 
 def test_a_cpu_budget_ends_the_study_once_its_trials_have_spent_it(tmp_path):

@@ -137,6 +137,42 @@ def test_a_floor_cuts_a_trial_that_shows_nothing_by_its_step_where_hyperband_pro
         assert cut == ([None, None, None] if floor is None else [3, 3, None]), (floor, cut)
 
 
+@pytest.mark.parametrize("per_variant", [False, True])
+def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing_on_the_other(tmp_path, per_variant):
+    import optuna
+
+    from octosweep.jobs import MEMBERS_ATTR, build_pruner
+    from octosweep.trial import TrialReporter
+
+    # Members as the sweeper lays them out: 2 variants x 2 seeds, the seed last.
+    variants = ["task=office", "task=office", "task=wall_far", "task=wall_far"]
+    curves = {  # each member's test success at steps 1-4
+        "solves office, nothing on wall_far": [[0.5, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0] * 4, [0.0] * 4],
+        "wall_far flickered once": [[0.5, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0] * 4, [0.0, 1.0, 0.0, 0.0]],
+    }
+    pruner = build_pruner({"name": "none", "floor": 0.0, "floor_step": 3, "floor_per_variant": per_variant})
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    study = optuna.create_study(storage=storage, pruner=pruner, direction="maximize")
+    study.set_user_attr(
+        MEMBERS_ATTR,
+        {"members": [f"{v} seed={k % 2}" for k, v in enumerate(variants)], "variants": variants, "aggregate": "mean"},
+    )
+    cut = {}
+    for name, members in curves.items():
+        trial = study.ask()
+        reporters = [TrialReporter(trial, storage, m, len(members), "mean") for m in range(len(members))]
+        cut[name] = None
+        try:
+            for step in range(1, 5):
+                for reporter, curve in zip(reporters, members, strict=True):
+                    reporter.report(step, curve[step - 1])
+        except optuna.TrialPruned:
+            cut[name] = step
+    # The mean (0.5 from step 2) never meets the floor; per variant, wall_far's members that
+    # never showed a success are cut at the floor's step, and one success shown spares them.
+    assert cut == {"solves office, nothing on wall_far": 3 if per_variant else None, "wall_far flickered once": None}
+
+
 @pytest.mark.parametrize(
     ("overrides", "success", "reason"),
     [

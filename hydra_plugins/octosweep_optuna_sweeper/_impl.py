@@ -316,7 +316,12 @@ class OptunaSweeperImpl(Sweeper):
         )
         self._enqueue(study, space)
         study.set_user_attr(PRUNER_ATTR, self.pruner_spec)
-        study.set_user_attr(MEMBERS_ATTR, {"members": [" ".join(m) for m in self.members], "aggregate": self.aggregate})
+        members = {
+            "members": [" ".join(m) for m in self.members],
+            "variants": [" ".join(m[:-1]) for m in self.members],  # trial_members puts the seed last
+            "aggregate": self.aggregate,
+        }
+        study.set_user_attr(MEMBERS_ATTR, members)
         log.info(
             f"Optuna sweeper: study {self.study_name!r} in {describe(url)}, {self.n_trials} trials"
             + (f" or {self.max_cpu_s:g} CPU s" if self.max_cpu_s else "")
