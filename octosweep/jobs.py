@@ -185,7 +185,7 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
     defaults. Steps are epochs, or ``step_size`` of the cost ``step_unit`` (octosweep.trial).
     With ``floor`` (and ``floor_step``), a trial whose value at a step from ``floor_step`` on
     is at or below ``floor`` is cut as well, whatever the named pruner says; with
-    ``floor_per_variant`` also one whose members of any one variant all show no more.
+    ``variant_floor_step`` also one whose members of any one variant have all shown no more by then.
     """
     import optuna
 
@@ -207,10 +207,12 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
         pruner = optuna.pruners.HyperbandPruner(**{k: spec[k] for k in hyperband_keys if spec.get(k) is not None})
     else:
         raise ValueError(f"unknown pruner {name!r}: choose none, median or hyperband")
+    variant_step = spec.get("variant_floor_step")
     if spec.get("floor") is None:
+        if variant_step is not None:
+            raise ValueError("hydra.sweeper.pruner.variant_floor_step needs a floor (hydra.sweeper.pruner.floor)")
         return pruner
     from octosweep.pruners import FloorPruner
 
-    return FloorPruner(
-        pruner, float(spec["floor"]), int(spec.get("floor_step") or 1), bool(spec.get("floor_per_variant"))
-    )
+    step = int(spec.get("floor_step") or 1)
+    return FloorPruner(pruner, float(spec["floor"]), step, None if variant_step is None else int(variant_step))

@@ -18,21 +18,23 @@ class FloorPruner(optuna.pruners.BasePruner):
     promote ties: until some trial shows success at a rung, a trial that shows none there runs
     on to its end. The floor says what no trial worth finishing can still show by ``step``.
 
-    ``per_variant``: also cut the trial once the members of any one of its variants (a task)
-    have all shown at most ``floor`` at every step so far. A trial that solves an easy task
-    quickly lifts its aggregate off the floor while its runs on the hard one, which the target
-    needs solved too, run on to their budget.
+    ``variant_step``: also cut the trial from that step on once the members of any one of its
+    variants (a task) have all shown at most ``floor`` at every step so far. A trial that
+    solves an easy task quickly lifts its aggregate off the floor while its runs on the hard
+    one, which the target needs solved too, run on to their budget.
     """
 
-    def __init__(self, inner: optuna.pruners.BasePruner, floor: float, step: int, per_variant: bool = False) -> None:
-        self.inner, self.floor, self.step, self.per_variant = inner, floor, step, per_variant
+    def __init__(
+        self, inner: optuna.pruners.BasePruner, floor: float, step: int, variant_step: int | None = None
+    ) -> None:
+        self.inner, self.floor, self.step, self.variant_step = inner, floor, step, variant_step
 
     def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
         last = trial.last_step
-        if last is not None and last >= self.step:
-            if trial.intermediate_values[last] <= self.floor:
-                return True
-            if self.per_variant and self._a_variant_shows_nothing(study, trial, last):
+        if last is not None and last >= self.step and trial.intermediate_values[last] <= self.floor:
+            return True
+        if last is not None and self.variant_step is not None and last >= self.variant_step:
+            if self._a_variant_shows_nothing(study, trial, last):
                 return True
         return self.inner.prune(study, trial)
 

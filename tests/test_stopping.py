@@ -137,8 +137,15 @@ def test_a_floor_cuts_a_trial_that_shows_nothing_by_its_step_where_hyperband_pro
         assert cut == ([None, None, None] if floor is None else [3, 3, None]), (floor, cut)
 
 
-@pytest.mark.parametrize("per_variant", [False, True])
-def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing_on_the_other(tmp_path, per_variant):
+@pytest.mark.parametrize(
+    ("variant_step", "cut"),
+    [(None, {"nothing on wall_far": None, "wall_far shows at step 4": None}),
+     (3, {"nothing on wall_far": 3, "wall_far shows at step 4": 3}),
+     (4, {"nothing on wall_far": 4, "wall_far shows at step 4": None})],
+)  # fmt: skip
+def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing_on_the_other(
+    tmp_path, variant_step, cut
+):
     import optuna
 
     from octosweep.jobs import MEMBERS_ATTR, build_pruner
@@ -146,31 +153,38 @@ def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing
 
     # Members as the sweeper lays them out: 2 variants x 2 seeds, the seed last.
     variants = ["task=office", "task=office", "task=wall_far", "task=wall_far"]
-    curves = {  # each member's test success at steps 1-4
-        "solves office, nothing on wall_far": [[0.5, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0] * 4, [0.0] * 4],
-        "wall_far flickered once": [[0.5, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0], [0.0] * 4, [0.0, 1.0, 0.0, 0.0]],
+    office = [[0.5, 1.0, 1.0, 1.0, 1.0], [0.0, 1.0, 1.0, 1.0, 1.0]]
+    curves = {  # each member's test success at steps 1-5
+        "nothing on wall_far": [*office, [0.0] * 5, [0.0] * 5],
+        "wall_far shows at step 4": [*office, [0.0] * 5, [0.0, 0.0, 0.0, 1.0, 0.0]],
     }
-    pruner = build_pruner({"name": "none", "floor": 0.0, "floor_step": 3, "floor_per_variant": per_variant})
+    spec = {"name": "none", "floor": 0.0, "floor_step": 2, "variant_floor_step": variant_step}
     storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'study.db'}")
-    study = optuna.create_study(storage=storage, pruner=pruner, direction="maximize")
-    study.set_user_attr(
-        MEMBERS_ATTR,
-        {"members": [f"{v} seed={k % 2}" for k, v in enumerate(variants)], "variants": variants, "aggregate": "mean"},
-    )
-    cut = {}
-    for name, members in curves.items():
+    study = optuna.create_study(storage=storage, pruner=build_pruner(spec), direction="maximize")
+    members = {"members": [f"{v} seed={k % 2}" for k, v in enumerate(variants)], "variants": variants}
+    study.set_user_attr(MEMBERS_ATTR, {**members, "aggregate": "mean"})
+    seen = {}
+    for name, member_curves in curves.items():
         trial = study.ask()
-        reporters = [TrialReporter(trial, storage, m, len(members), "mean") for m in range(len(members))]
-        cut[name] = None
+        reporters = [TrialReporter(trial, storage, m, len(member_curves), "mean") for m in range(len(member_curves))]
+        seen[name] = None
         try:
-            for step in range(1, 5):
-                for reporter, curve in zip(reporters, members, strict=True):
+            for step in range(1, 6):
+                for reporter, curve in zip(reporters, member_curves, strict=True):
                     reporter.report(step, curve[step - 1])
         except optuna.TrialPruned:
-            cut[name] = step
-    # The mean (0.5 from step 2) never meets the floor; per variant, wall_far's members that
-    # never showed a success are cut at the floor's step, and one success shown spares them.
-    assert cut == {"solves office, nothing on wall_far": 3 if per_variant else None, "wall_far flickered once": None}
+            seen[name] = step
+    # The mean (at least 0.5 from step 2) never meets the floor; per variant, wall_far's
+    # members that have shown no success by the variant's step are cut there, and one success
+    # shown by then spares them.
+    assert seen == cut
+
+
+def test_a_floor_per_variant_needs_a_floor():
+    from octosweep.jobs import build_pruner
+
+    with pytest.raises(ValueError, match="variant_floor_step needs a floor"):
+        build_pruner({"name": "hyperband", "variant_floor_step": 12})
 
 
 @pytest.mark.parametrize(

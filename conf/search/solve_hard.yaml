@@ -3,8 +3,8 @@
 # values (search/space/around_her_ddpg.yaml), nothing queued. A trial runs its params on both
 # tasks x tuning seeds 1000-1002 at once (6 runs, so that the pruner sees them together); its
 # value is the mean of their projected time to solve (octosweep/objective.py). Hyperband
-# prunes on CPU seconds, a floor cuts what shows no success on a task by 120 of them, and the study
-# ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
+# prunes on CPU seconds, a floor cuts what shows no success by 120 of them (on a task: 180),
+# and the study ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
 # then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
 # Why each setting is what it is: docs/results/solve_hard/NOTES.md.
 #   python -m octosweep -m +search=solve_hard
@@ -56,10 +56,10 @@ hydra:
       min_resource: 3     # 30 CPU seconds a run, then 90, then 270
       max_resource: 30
       reduction_factor: 3
-      # No test success at all by 120 CPU seconds a run, on both tasks or on either one: cut.
+      # No test success at all by 120 CPU seconds a run, or on either task by 180: cut.
       floor: 0.0
       floor_step: 12
-      floor_per_variant: true
+      variant_floor_step: 18
     validation:
       test_seeds: [2000, 2001, 2002, 2003, 2004, 2005, 2006, 2007, 2008, 2009]
       baselines:

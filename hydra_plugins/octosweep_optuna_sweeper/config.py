@@ -49,9 +49,10 @@ class PrunerConf:
     # no floor): success is sparse, every early value is 0, and the pruners above promote ties.
     floor: Optional[float] = None
     floor_step: int = 1
-    # And cut it once the members of any one variant (a task) have all shown at most floor at
-    # every step so far: an easy task solved lifts the aggregate while the hard one goes nowhere.
-    floor_per_variant: bool = False
+    # And, from variant_floor_step on (null: never), cut it once the members of any one variant
+    # (a task) have all shown at most floor at every step so far: an easy task solved lifts the
+    # aggregate while the hard one goes nowhere.
+    variant_floor_step: Optional[int] = None
 
 
 @dataclass
