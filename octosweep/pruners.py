@@ -31,11 +31,16 @@ class FloorPruner(optuna.pruners.BasePruner):
 
     def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
         last = trial.last_step
-        if last is not None and last >= self.step and trial.intermediate_values[last] <= self.floor:
+        if last is None:
+            return self.inner.prune(study, trial)
+        if last >= self.step and trial.intermediate_values[last] <= self.floor:
             return True
-        if last is not None and self.variant_step is not None and last >= self.variant_step:
-            if self._a_variant_shows_nothing(study, trial, last):
-                return True
+        if (
+            self.variant_step is not None
+            and last >= self.variant_step
+            and self._a_variant_shows_nothing(study, trial, last)
+        ):
+            return True
         return self.inner.prune(study, trial)
 
     def _a_variant_shows_nothing(self, study: optuna.Study, trial: FrozenTrial, step: int) -> bool:
