@@ -183,8 +183,8 @@ def build_pruner(spec: Mapping[str, Any] | None) -> optuna.pruners.BasePruner:
     median uses ``n_startup_trials``, ``n_warmup_steps``; hyperband uses ``min_resource``,
     ``max_resource`` (an int or "auto"), ``reduction_factor``; missing keys take Optuna's
     defaults. Steps are epochs, or ``step_size`` of the cost ``step_unit`` (octosweep.trial).
-    With ``floor`` (and ``floor_step``), a trial whose value at a step from ``floor_step`` on
-    is at or below ``floor`` is cut as well, whatever the named pruner says; with
+    With ``floor`` (and ``floor_step``), a trial none of whose members has shown more than
+    ``floor`` by ``floor_step`` is cut as well, whatever the named pruner says; with
     ``variant_floor_step`` also one whose members of any one variant have all shown no more by then.
     """
     import optuna

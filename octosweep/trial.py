@@ -10,10 +10,10 @@ A trial runs its parameters as several *members*, one job each: every seed of
 say). The pruner judges the members as a group: every job publishes its per-epoch test
 success on the trial (a system attribute per member, ``trial.member`` tells the job which),
 and the trial's intermediate value at epoch e is the aggregate (median, mean, min or IQM, as
-the sweeper says) of all its members' values at e, reported by whichever member completes
-the set. A member that has ended (solved and stopped, or finished) counts with its last
-value from then on. Once the pruner cuts the trial, every member still running stops at its
-next epoch.
+the sweeper says; per variant first, then over the variants, with ``variant_aggregate``) of
+all its members' values at e, reported by whichever member completes the set. A member
+that has ended (solved and stopped, or finished) counts with its last value from then on.
+Once the pruner cuts the trial, every member still running stops at its next epoch.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from octosweep.jobs import (
     build_pruner,
     member_attr,
 )
-from octosweep.member_aggregate import aggregate
+from octosweep.member_aggregate import TrialAggregate
 from octosweep.objective import cost
 from octosweep.run_files import EpochRecord
 from octosweep.storage import open_storage
@@ -53,7 +53,7 @@ class TrialReporter:
         storage: optuna.storages.BaseStorage,
         member: int,
         n_members: int,
-        how: str = "median",
+        how: TrialAggregate | None = None,
         step_unit: str = "epoch",
         step_size: float = 1.0,
         run: str | None = None,
@@ -62,7 +62,7 @@ class TrialReporter:
         # The run this member trains: the study's budget counts each run once, however many
         # trials publish it (a re-queued trial, or params asked twice, find a run done).
         self.run = run or f"trial {trial.number}, member {member}"
-        self.member, self.n_members, self.how = int(member), int(n_members), how
+        self.member, self.n_members, self.how = int(member), int(n_members), how or TrialAggregate()
         self.step_unit, self.step_size = step_unit, float(step_size)
         self._storage = storage  # the trial's own: members publish through system attributes
         self._values: list[float] = []
@@ -141,7 +141,7 @@ class TrialReporter:
         if PRUNED_AT_ATTR not in frozen.system_attrs:
             group = group_values(frozen.system_attrs, self.n_members, epoch)
             if group is not None and epoch not in frozen.intermediate_values:
-                self.trial.report(aggregate(self.how, group), step=int(epoch))
+                self.trial.report(self.how(group), step=int(epoch))
                 if self.trial.should_prune():
                     self._storage.set_trial_system_attr(self.trial._trial_id, PRUNED_AT_ATTR, int(epoch))
             frozen = self._storage.get_trial(self.trial._trial_id)
@@ -205,5 +205,6 @@ def open_trial(trial_cfg: Mapping[str, Any] | None, run: str | Path | None = Non
     trial = optuna.trial.Trial(study, trial_id)
     where = None if run is None else str(Path(run).absolute())
     if member is None:
-        return TrialReporter(trial, storage, 0, 1, members["aggregate"], **steps, run=where)
-    return TrialReporter(trial, storage, int(member), len(members["members"]), members["aggregate"], **steps, run=where)
+        return TrialReporter(trial, storage, 0, 1, TrialAggregate(members["aggregate"]), **steps, run=where)
+    how = TrialAggregate(members["aggregate"], members.get("variant_aggregate"), tuple(members.get("variants") or ()))
+    return TrialReporter(trial, storage, int(member), len(members["members"]), how, **steps, run=where)

@@ -406,7 +406,8 @@ def test_the_pruner_judges_a_trials_seeds_by_their_median(tmp_path):
             assert t.user_attrs["cpu_s"] == 3 + 3 + 1  # a pruned trial's cost counts too
 
 
-def test_a_trial_spans_variants_and_seeds(tmp_path):
+@pytest.mark.parametrize("across", [None, "min"])
+def test_a_trial_spans_variants_and_seeds(tmp_path, across):
     sweep_dir = tmp_path / "sweep"
     run_sweep(
         sweep_dir,
@@ -415,6 +416,7 @@ def test_a_trial_spans_variants_and_seeds(tmp_path):
         "hydra.sweeper.seeds_per_trial=2",
         "hydra.sweeper.variants=['layers=1','layers=3']",
         "hydra.sweeper.aggregate=mean",
+        f"hydra.sweeper.variant_aggregate={across or 'null'}",
         "hydra.sweeper.pruner.name=none",
         "epochs=2",
         "hydra.sweep.subdir=${hydra.job.num}",
@@ -426,9 +428,11 @@ def test_a_trial_spans_variants_and_seeds(tmp_path):
             for seed in (1000, 1001)
         }
         assert {k: v for k, v in t.user_attrs.items() if k != "cpu_s"} == pytest.approx(expected)
-        assert t.value == pytest.approx(statistics.mean(expected.values()))
+        by_layers = [statistics.mean(v for k, v in expected.items() if k.startswith(f"layers={n},")) for n in (1, 3)]
+        # The members' mean, or the worse variant's mean over its seeds.
+        assert t.value == pytest.approx(statistics.mean(expected.values()) if across is None else min(by_layers))
         assert t.user_attrs["cpu_s"] == 4 * 2 * 1.0  # 4 members, 2 epochs of epoch_cpu_s
-        # The epoch-2 value the pruner saw: the members' mean (the toy curve ends at its value).
+        # The epoch-2 value the pruner saw, combined the same way (the toy curve ends at its value).
         assert t.intermediate_values[2] == pytest.approx(t.value)
     # What a per-variant floor groups members by (octosweep.pruners.FloorPruner).
     from octosweep.jobs import MEMBERS_ATTR

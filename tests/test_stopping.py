@@ -149,6 +149,7 @@ def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing
     import optuna
 
     from octosweep.jobs import MEMBERS_ATTR, build_pruner
+    from octosweep.member_aggregate import TrialAggregate
     from octosweep.trial import TrialReporter
 
     # Members as the sweeper lays them out: 2 variants x 2 seeds, the seed last.
@@ -166,7 +167,8 @@ def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing
     seen = {}
     for name, member_curves in curves.items():
         trial = study.ask()
-        reporters = [TrialReporter(trial, storage, m, len(member_curves), "mean") for m in range(len(member_curves))]
+        how = TrialAggregate("mean")
+        reporters = [TrialReporter(trial, storage, m, len(member_curves), how) for m in range(len(member_curves))]
         seen[name] = None
         try:
             for step in range(1, 6):
@@ -178,6 +180,75 @@ def test_a_floor_per_variant_cuts_a_trial_that_solves_one_task_and_shows_nothing
     # members that have shown no success by the variant's step are cut there, and one success
     # shown by then spares them.
     assert seen == cut
+
+
+@pytest.mark.parametrize(
+    ("across", "shown"),
+    [(None, {"office only": 0.5, "both half": 0.5}), ("min", {"office only": 0.0, "both half": 0.5})],
+)
+def test_a_trial_as_good_as_its_worst_variant(tmp_path, across, shown):
+    """What the pruner ranks trials by at a step: a trial that has solved Office on both seeds
+    and WallFar on neither ties, on the members' mean, with one that has solved each task on
+    one seed; as its worst variant it ranks below it, as a target of every task solved asks."""
+    import optuna
+
+    from octosweep.member_aggregate import TrialAggregate
+    from octosweep.trial import TrialReporter
+
+    variants = ("task=office", "task=office", "task=wall_far", "task=wall_far")
+    how = TrialAggregate("mean", across, variants)
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    study = optuna.create_study(storage=storage, direction="maximize")
+    seen = {}
+    for name, values in {"office only": (1.0, 1.0, 0.0, 0.0), "both half": (1.0, 0.0, 1.0, 0.0)}.items():
+        trial = study.ask()
+        for member, value in enumerate(values):
+            TrialReporter(trial, storage, member, len(values), how).report(1, value)
+        seen[name] = study.trials[-1].intermediate_values[1]
+    assert seen == shown
+
+
+def test_the_floor_asks_what_the_members_have_shown_not_the_worst_variants_value(tmp_path):
+    """As its worse task, a trial that has solved WallFar and not yet Office is at 0: the
+    floor must not read that as a trial that shows nothing."""
+    import optuna
+
+    from octosweep.jobs import MEMBERS_ATTR, build_pruner
+    from octosweep.member_aggregate import TrialAggregate
+    from octosweep.trial import TrialReporter
+
+    variants = ("task=office", "task=office", "task=wall_far", "task=wall_far")
+    spec = {"name": "none", "floor": 0.0, "floor_step": 2, "variant_floor_step": 4}
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    study = optuna.create_study(storage=storage, pruner=build_pruner(spec), direction="maximize")
+    study.set_user_attr(
+        MEMBERS_ATTR, {"members": [f"{v} seed={k % 2}" for k, v in enumerate(variants)], "variants": list(variants)}
+    )
+    how = TrialAggregate("mean", "min", variants)
+    curves = {  # each member's test success at steps 1-5
+        "wall_far first, office at step 4": [[0, 0, 0, 1, 1], [0] * 5, [0, 1, 1, 1, 1], [0, 1, 1, 1, 1]],
+        "nothing": [[0] * 5] * 4,
+    }
+    cut = {}
+    for name, member_curves in curves.items():
+        trial = study.ask()
+        reporters = [TrialReporter(trial, storage, m, len(variants), how) for m in range(len(variants))]
+        cut[name] = None
+        try:
+            for step in range(1, 6):
+                for reporter, curve in zip(reporters, member_curves, strict=True):
+                    reporter.report(step, float(curve[step - 1]))
+        except optuna.TrialPruned:
+            cut[name] = step
+    assert cut == {"wall_far first, office at step 4": None, "nothing": 2}
+    assert study.trials[0].intermediate_values[3] == 0.0  # its worse task's value, all the same
+
+
+def test_a_bad_variant_aggregate_is_refused():
+    from octosweep.member_aggregate import TrialAggregate
+
+    with pytest.raises(ValueError, match=r"hydra.sweeper.variant_aggregate must be one of .*got 'worst'"):
+        TrialAggregate("mean", "worst", ("task=office",))
 
 
 def test_a_floor_per_variant_needs_a_floor():

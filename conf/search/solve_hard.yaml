@@ -2,7 +2,8 @@
 # The main search: what solves WallFar and Office fastest in CPU seconds, from her_ddpg's
 # values (search/space/around_her_ddpg.yaml), nothing queued. A trial runs its params on both
 # tasks x tuning seeds 1000-1002 at once (6 runs, so that the pruner sees them together); its
-# value is the mean of their projected time to solve (octosweep/objective.py). Hyperband
+# value is its worse task's: the mean of that task's runs' projected time to solve
+# (octosweep/objective.py), and so is what the pruner ranks at each step. Hyperband
 # prunes on CPU seconds, a floor cuts what shows no success by 120 of them (on a task: 180),
 # and the study ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
 # then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
@@ -41,6 +42,7 @@ hydra:
     seeds_per_trial: 3
     variants: [task=wall_far, task=office]
     aggregate: mean   # an unsolved run weighs on its trial: the target is every seed solved
+    variant_aggregate: min  # and every task: a trial is as good as its worse task
     direction: maximize
     sampler:
       name: tpe

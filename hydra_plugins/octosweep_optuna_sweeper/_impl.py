@@ -47,7 +47,7 @@ from octosweep.jobs import (
     TRIAL_STUDY_KEY,
     build_pruner,
 )
-from octosweep.member_aggregate import AGGREGATES, aggregate
+from octosweep.member_aggregate import TrialAggregate
 from octosweep.storage import describe, normalized, open_storage
 from octosweep.trial import member_costs, trial_cpu_s
 
@@ -155,11 +155,11 @@ def trial_outcome(job: JobReturn) -> tuple[TrialState, Optional[float], str]:
 
 
 def members_outcome(
-    outcomes: Sequence[tuple[TrialState, Optional[float], str]], labels: Sequence[str], how: str
+    outcomes: Sequence[tuple[TrialState, Optional[float], str]], labels: Sequence[str], how: TrialAggregate
 ) -> tuple[TrialState, Optional[float], str]:
     """A trial's state and value from its members' (state, value, reason): failed if any
     member failed, pruned if any was pruned (the pruner cut the members as a group), else
-    complete with the ``how`` of their values."""
+    complete with ``how`` their values combine."""
     for wanted in (TrialState.FAIL, TrialState.PRUNED):
         hit = [
             f"{label}: {reason}" for label, (state, _, reason) in zip(labels, outcomes, strict=True) if state == wanted
@@ -167,7 +167,7 @@ def members_outcome(
         if hit:
             return wanted, None, "; ".join(hit)
     values = [float(value) for _, value, _ in outcomes]
-    value = aggregate(how, values)
+    value = how(values)
     if len(values) == 1:
         return TrialState.COMPLETE, value, f"value {value:.6g}"
     return TrialState.COMPLETE, value, f"{how} {value:.6g} of {', '.join(f'{v:.6g}' for v in values)}"
@@ -237,6 +237,7 @@ class OptunaSweeperImpl(Sweeper):
         seed_base: int,
         variants: Optional[Sequence[str]],
         aggregate: str,
+        variant_aggregate: Optional[str],
         max_failure_rate: float,
         heartbeat_interval: int,
         grace_period: int,
@@ -253,15 +254,15 @@ class OptunaSweeperImpl(Sweeper):
         self.study_name, self.storage_url, self.direction = study_name, storage, direction
         if seeds_per_trial < 1:
             raise ValueError(f"hydra.sweeper.seeds_per_trial must be >= 1, got {seeds_per_trial}")
-        if aggregate not in AGGREGATES:
-            raise ValueError(f"hydra.sweeper.aggregate must be one of {tuple(AGGREGATES)}, got {aggregate!r}")
         if max_cpu_s is not None and not max_cpu_s > 0:
             raise ValueError(f"hydra.sweeper.max_cpu_s must be > 0 or null, got {max_cpu_s}")
         self.n_trials, self.n_jobs, self.max_failure_rate = n_trials, n_jobs, max_failure_rate
         self.max_cpu_s = max_cpu_s
         self.seeds = [seed_base + k for k in range(seeds_per_trial)]
         self.members = trial_members(list(variants or []), self.seeds)
-        self.aggregate = aggregate
+        # trial_members puts the seed last: the rest is the member's variant.
+        variant_of = tuple(" ".join(member[:-1]) for member in self.members)
+        self.aggregate = TrialAggregate(aggregate, variant_aggregate, variant_of)
         self.heartbeat_interval, self.grace_period = heartbeat_interval, grace_period
         self.sampler_conf = SamplerConf(**_plain(sampler))
         check_sampler(self.sampler_conf)  # its mistakes, before anything runs
@@ -318,8 +319,9 @@ class OptunaSweeperImpl(Sweeper):
         study.set_user_attr(PRUNER_ATTR, self.pruner_spec)
         members = {
             "members": [" ".join(m) for m in self.members],
-            "variants": [" ".join(m[:-1]) for m in self.members],  # trial_members puts the seed last
-            "aggregate": self.aggregate,
+            "variants": list(self.aggregate.variants),
+            "aggregate": self.aggregate.how,
+            "variant_aggregate": self.aggregate.across,
         }
         study.set_user_attr(MEMBERS_ATTR, members)
         log.info(

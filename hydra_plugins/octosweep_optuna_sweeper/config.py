@@ -45,7 +45,7 @@ class PrunerConf:
     # last epoch that ended within k x step_size (0 before its first).
     step_unit: str = "epoch"
     step_size: float = 1.0
-    # Also cut a trial whose value at a step from floor_step on is at or below floor (null:
+    # Also cut a trial none of whose members has shown more than floor by floor_step (null:
     # no floor): success is sparse, every early value is 0, and the pruners above promote ties.
     floor: Optional[float] = None
     floor_step: int = 1
@@ -101,11 +101,15 @@ class OptunaSweeperConf:
     # seed_base + 1, ...: apart from the seeds results are reported on) on each of the
     # `variants` (strings of overrides, e.g. ["task=wall_far", "task=office"]; none: the
     # job as it is). Its value is the members' `aggregate` (median, mean, min or iqm), and
-    # the pruner judges that aggregate epoch by epoch.
+    # the pruner judges that aggregate step by step.
     seeds_per_trial: int = 1
     seed_base: int = 1000
     variants: List[str] = field(default_factory=list)
     aggregate: str = "median"
+    # How the variants combine (null: `aggregate` over all members at once): `aggregate` over
+    # each variant's members, then this over the variants; min makes a trial as good as its
+    # worst variant, for the objective and for the pruner alike.
+    variant_aggregate: Optional[str] = None
     # The sweep stops once more than this fraction of n_trials has failed.
     max_failure_rate: float = 0.5
     # A trial whose sweeper has not beaten its heart for grace_period seconds is taken as
