@@ -5,7 +5,7 @@
 # value is its worse task's: the mean of that task's runs' projected time to solve
 # (octosweep/objective.py), and so is what the pruner ranks at each step. Hyperband
 # prunes on CPU seconds, a floor cuts what shows no success by 120 of them (on a task: 180),
-# and the study ends once its runs have spent 14,400 (2 hours of this 2-core machine). The incumbent is
+# and the study ends once its runs have spent 11,000 (within 2 hours here, its last trial included). The incumbent is
 # then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
 # Why each setting is what it is: docs/results/solve_hard/NOTES.md.
 #   python -m octosweep -m +search=solve_hard
@@ -37,7 +37,7 @@ hydra:
   sweeper:
     study_name: ${name}
     n_trials: 500     # max_cpu_s ends the study first
-    max_cpu_s: 14400
+    max_cpu_s: 11000  # a search gets 1.7-1.75 CPU s a wall second here: NOTES.md
     n_jobs: 1
     seeds_per_trial: 3
     variants: [task=wall_far, task=office]
