@@ -21,7 +21,7 @@ import pandas as pd
 
 from analysis.aggregates import aggregate_ci, iqm_of, probability_of_improvement_ci
 from analysis.stats import solved_quantile
-from analysis.validation import CONFIDENCE, N_BOOT, TABLE, _seconds, markdown_table, results_table, search_cost
+from analysis.validation import CONFIDENCE, N_BOOT, TABLE, _clock, _seconds, markdown_table, results_table, search_cost
 from octosweep.files import write_text
 from octosweep.provenance import source_commit
 
@@ -79,9 +79,9 @@ def _p_faster(mine: list[list[float]], theirs: list[list[float]]) -> str:
     return f"{point:.2f} ({low:.2f}, {high:.2f})"
 
 
-def read_search(search: Search) -> tuple[pd.DataFrame, dict[str, int], float, int]:
+def read_search(search: Search) -> tuple[pd.DataFrame, dict[str, int], float, float, int]:
     """A search's validation runs (its runs.csv), its trials by state, the CPU seconds of its
-    own runs and its incumbent's trial number."""
+    own runs, the wall seconds its trials ran in and its incumbent's trial number."""
     from octosweep.validate import read_plan
 
     table = search.sweep_dir / "validation" / TABLE
@@ -91,7 +91,7 @@ def read_search(search: Search) -> tuple[pd.DataFrame, dict[str, int], float, in
         )
     plan = read_plan(search.sweep_dir)
     _, cpu = search_cost(plan, search.sweep_dir / "validation")
-    return pd.read_csv(table), plan.trials, cpu, int(plan.incumbent["number"])
+    return pd.read_csv(table), plan.trials, cpu, plan.wall_s, int(plan.incumbent["number"])
 
 
 def comparison_tables(searches: Sequence[Search]) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -102,7 +102,7 @@ def comparison_tables(searches: Sequence[Search]) -> tuple[pd.DataFrame, pd.Data
     pooled: dict[str, list[tuple[pd.DataFrame, float]]] = {}
     baseline_runs, baselines, tasks = pd.DataFrame(), [], []
     for search in searches:
-        runs, trials, cpu, number = read_search(search)
+        runs, trials, cpu, wall_s, number = read_search(search)
         incumbent = runs[runs["configuration"] == "incumbent"]
         if not tasks:
             tasks = list(dict.fromkeys(runs["task"]))
@@ -115,6 +115,7 @@ def comparison_tables(searches: Sequence[Search]) -> tuple[pd.DataFrame, pd.Data
                 str(trials.get(state, 0)) for state in ("complete", "pruned", "fail")
             ),
             "search CPU s": f"{cpu:,.0f}",
+            "search wall time": _clock(wall_s),
             "incumbent": f"trial {number}",
         }
         for task in tasks:
@@ -171,7 +172,8 @@ def write_page(
         "",
         "## Per search",
         "",
-        "Every search's own trials and CPU (the sum of its runs' last `cpu_s`), and its incumbent on the test seeds. "
+        "Every search's own trials, CPU (the sum of its runs' last `cpu_s`) and wall time (while some trial of its "
+        "study ran; pauses between sessions not counted), and its incumbent on the test seeds. "
         "P(faster): the probability that the incumbent's run of a task and seed is faster than a baseline's "
         "(ties 1/2), with its 95 % CI.",
         "",

@@ -137,6 +137,13 @@ def _seconds(v: float | None) -> str:
     return f"{v:,.0f}" if abs(v) >= 100 else f"{v:.1f}" if abs(v) >= 1 else f"{v:.2g}"
 
 
+def _clock(seconds: float) -> str:
+    """``1h 52m`` (or ``7m 03s`` under an hour)."""
+    minutes, secs = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h {minutes:02d}m" if hours else f"{minutes}m {secs:02d}s"
+
+
 def _pct(v: float) -> str:
     return f"{100 * v:.0f} %"
 
@@ -394,7 +401,9 @@ def write_page(plan: Plan, located: Sequence[tuple[Job, Path | None]], out: str 
         "",
         f"The search: {search_runs} runs of its {sum(plan.trials.values())} trials, **{search_cpu:,.1f} CPU "
         f"seconds** ({search_cpu / 3600:.2f} CPU hours): the sum of each run's last `progress.csv` `cpu_s` "
-        f"under `{shown(plan.sweep_dir)}`, the validation runs excluded. This validation's "
+        f"under `{shown(plan.sweep_dir)}`, the validation runs excluded. It ran for **{_clock(plan.wall_s)} of "
+        "wall time**: the time in which some trial of its study ran (from the study's trial start and end "
+        "times; pauses between sessions of a resumed study are not in it). This validation's "
         f"{int(frame['complete'].sum())} runs: {validation_cpu:,.1f} CPU seconds (runs made before, or by "
         "another search sharing the baselines, included).",
         "",

@@ -36,6 +36,7 @@ import subprocess
 import sys
 from collections import deque
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -90,6 +91,7 @@ class Plan:
     direction: str
     incumbent: dict[str, Any]  # number, value, params
     trials: dict[str, int]  # the study's trials by state
+    wall_s: float  # seconds in which some trial of the study ran (:func:`trials_wall_s`)
     tuning_seeds: list[int]
     test_seeds: list[int]
     variants: list[str]
@@ -246,7 +248,7 @@ def read_plan(sweep_dir: str | Path, baselines_dir: str | Path | None = None, ma
 
     study_name = str(_select(cfg, "hydra.sweeper.study_name"))
     url = _select(cfg, "hydra.sweeper.storage")
-    incumbent, trials = _incumbent(sweep, study_name, None if url is None else str(url))
+    incumbent, trials, wall_s = _incumbent(sweep, study_name, None if url is None else str(url))
     params = incumbent["params"]
     best = [f"{space.keys.get(name, name)}={format_value(value)}" for name, value in params.items()]
     baselines = settings.get("baselines") or {}
@@ -265,6 +267,7 @@ def read_plan(sweep_dir: str | Path, baselines_dir: str | Path | None = None, ma
         direction=str(_select(cfg, "hydra.sweeper.direction")),
         incumbent=incumbent,
         trials=trials,
+        wall_s=wall_s,
         tuning_seeds=tuning_seeds,
         test_seeds=test_seeds,
         variants=[str(v) for v in _select(cfg, "hydra.sweeper.variants") or []],
@@ -291,8 +294,23 @@ def read_plan(sweep_dir: str | Path, baselines_dir: str | Path | None = None, ma
     return plan
 
 
-def _incumbent(sweep: Path, study_name: str, url: str | None) -> tuple[dict[str, Any], dict[str, int]]:
-    """The study's best trial (number, value, params) and its trials by state."""
+def trials_wall_s(trials: Sequence[Any], now: datetime) -> float:
+    """Seconds in which at least one of ``trials`` (Optuna FrozenTrials) ran: the union of
+    their start-to-end spans, a trial still running ending ``now``. The time between the
+    sessions of a study that was stopped and resumed is not in it."""
+    spans = sorted((t.datetime_start, t.datetime_complete or now) for t in trials if t.datetime_start is not None)
+    total, end = 0.0, None
+    for start, stop in spans:
+        if end is None or start > end:
+            total, end = total + (stop - start).total_seconds(), stop
+        elif stop > end:
+            total, end = total + (stop - end).total_seconds(), stop
+    return total
+
+
+def _incumbent(sweep: Path, study_name: str, url: str | None) -> tuple[dict[str, Any], dict[str, int], float]:
+    """The study's best trial (number, value, params), its trials by state and the wall
+    seconds they ran in."""
     import optuna
 
     from octosweep.storage import normalized, open_storage
@@ -312,7 +330,8 @@ def _incumbent(sweep: Path, study_name: str, url: str | None) -> tuple[dict[str,
     if not counts["complete"]:
         raise ValidationError(f"study {study_name!r} has no complete trial yet: nothing to validate")
     best = study.best_trial
-    return {"number": best.number, "value": best.value, "params": dict(best.params)}, counts
+    wall_s = trials_wall_s(trials, datetime.now())  # Optuna's times are naive local ones
+    return {"number": best.number, "value": best.value, "params": dict(best.params)}, counts, wall_s
 
 
 def locate(plan: Plan) -> list[tuple[Job, Path | None]]:

@@ -3,6 +3,7 @@ study: 2 trials of the training app on RandomDirection on 1 tuning seed, validat
 study's end (hydra.sweeper.validation.at_end) on 2 test seeds beside one baseline, then again
 on demand (python -m octosweep.validate), which trains nothing a second time."""
 
+import datetime as dt
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 import yaml
 from conftest import ROOT, TINY, app_env
 
+from analysis.validation import _clock
 from octosweep import validate
 
 # One baseline: the preset's her_fast left out.
@@ -89,6 +91,10 @@ def test_the_incumbent_runs_on_the_test_seeds_beside_the_baseline_and_a_second_c
     assert len(trial_runs) == 2
     cost = sum(pd.read_csv(run / "progress.csv").cpu_s.iloc[-1] for run in trial_runs)
     assert f"The search: 2 runs of its 2 trials, **{cost:,.1f} CPU seconds**" in page
+    # Its wall time: the two trials ran one after the other.
+    study = optuna.load_study(study_name="tune_quick", storage=f"sqlite:///{sweep / 'optuna.db'}")
+    ran = sum((t.datetime_complete - t.datetime_start).total_seconds() for t in study.trials)
+    assert f"It ran for **{_clock(ran)} of wall time**" in page
     assert "python -m octosweep.validate" in page and "hydra/sweeper=grid" in page
 
     # On demand, elsewhere: every run is found finished; none starts, nothing is trained again.
@@ -114,7 +120,7 @@ def test_the_incumbent_runs_on_the_test_seeds_beside_the_baseline_and_a_second_c
     assert per_tuner["her_ddpg"][0] == f"{int(runs[runs.configuration == 'her_ddpg'].solved.sum())}/2"
     per_search = table_rows(comparison, "## Per search")
     assert [row[:2] for row in per_search] == [["random", "0"], ["tpe", "0"], ["tpe", "1"]]
-    assert all(row[2] == "2 / 0 / 0" and row[3] == f"{cost:,.0f}" for row in per_search)
+    assert all(row[2] == "2 / 0 / 0" and row[3] == f"{cost:,.0f}" and row[4] == _clock(ran) for row in per_search)
 
 
 def test_test_seeds_that_share_a_tuning_seed_stop_the_search_and_the_command_in_one_line(tmp_path, capsys):
@@ -156,7 +162,7 @@ def test_a_grid_per_configuration_names_the_run_dirs_hydra_will(variants):
     """The run dir names come from the overrides as Hydra's grid passes them to each job."""
     plan = validate.Plan(
         sweep_dir=ROOT / "multirun" / "x", cwd=ROOT, study_name="x", direction="maximize",
-        incumbent={"number": 0, "value": 1.0, "params": {}}, trials={"complete": 1}, tuning_seeds=[1000],
+        incumbent={"number": 0, "value": 1.0, "params": {}}, trials={"complete": 1}, wall_s=0.0, tuning_seeds=[1000],
         test_seeds=[0, 1], variants=variants, fixed=["+search=quick", "task=random_direction", "epochs=1"],
         searched=["agent.actor_lr"], extra=["stop.max_cost=30"],
         configurations=[validate.Configuration("incumbent", ["agent.actor_lr=0.001"], ROOT / "multirun" / "x")],
@@ -181,3 +187,24 @@ def test_a_grid_per_configuration_names_the_run_dirs_hydra_will(variants):
     ]
     assert sorted(plan.dir_name(job) for job in passed) == sorted(job.dir_name for job in jobs)
     assert all("stop.max_cost=30" in job.overrides and "agent.actor_lr=0.001" in job.overrides for job in jobs)
+
+
+def test_a_search_s_wall_time_counts_the_time_some_trial_ran_once():
+    """Overlapping trials count once, the pause between two sessions not at all, and a trial
+    still running until now."""
+    t0, minute = dt.datetime(2026, 12, 25, 10, 0), dt.timedelta(minutes=1)
+    study = optuna.create_study()
+    spans = [(0, 10), (5, 12), (12, 14), (60, 70)]  # two overlap, one follows at once, one after a pause
+    for number, (start, end) in enumerate(spans):
+        study.add_trial(
+            optuna.trial.FrozenTrial(
+                number=number, state=optuna.trial.TrialState.COMPLETE, value=0.0, datetime_start=t0 + start * minute,
+                datetime_complete=t0 + end * minute, params={}, distributions={}, user_attrs={}, system_attrs={},
+                intermediate_values={}, trial_id=number,
+            )
+        )  # fmt: skip
+    assert validate.trials_wall_s(study.trials, now=t0 + 200 * minute) == 24 * 60
+    study.ask()  # a trial started now, still running at `now`
+    later = study.trials[-1].datetime_start + 3 * minute
+    assert validate.trials_wall_s(study.trials, now=later) == pytest.approx(24 * 60 + 3 * 60, abs=1)
+    assert _clock(24 * 60 + 7) == "24m 07s" and _clock(2 * 3600 + 19 * 60) == "2h 19m"
