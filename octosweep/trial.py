@@ -19,6 +19,7 @@ Once the pruner cuts the trial, every member still running stops at its next epo
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -88,7 +89,9 @@ class TrialReporter:
 
     def _publish(self, values: Sequence[float], done: bool) -> None:
         self._values = [float(v) for v in values]
-        entry: dict[str, Any] = {"values": self._values, "done": bool(done), "cpu_s": self._cpu_s, "run": self.run}
+        entry: dict[str, Any] = {
+            "values": self._values, "done": bool(done), "cpu_s": self._cpu_s, "run": self.run, "at": time.time()
+        }  # fmt: skip
         self._storage.set_trial_system_attr(self.trial._trial_id, member_attr(self.member), entry)
 
     def curve(self, records: Sequence[EpochRecord], ended: bool = False) -> list[float]:
@@ -170,13 +173,22 @@ def group_values(system_attrs: Mapping[str, Any], n_members: int, epoch: int) ->
     return values
 
 
+def member_entries(system_attrs: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
+    """What each member of a trial has published (values, done, cpu_s, run, at: when, in
+    seconds since the epoch), by its system attribute's name."""
+    return {
+        key: entry
+        for key, entry in system_attrs.items()
+        if key.startswith(MEMBER_ATTR_PREFIX) and isinstance(entry, Mapping)
+    }
+
+
 def member_costs(system_attrs: Mapping[str, Any], number: int = -1) -> dict[str, float]:
     """CPU seconds each of trial ``number``'s members has published so far, by the run it
     trains (a member that did not say which: by trial and member)."""
     return {
         str(entry.get("run") or f"trial {number}, {key}"): float(entry.get("cpu_s", 0.0))
-        for key, entry in system_attrs.items()
-        if key.startswith(MEMBER_ATTR_PREFIX) and isinstance(entry, Mapping)
+        for key, entry in member_entries(system_attrs).items()
     }
 
 

@@ -297,8 +297,10 @@ def read_plan(sweep_dir: str | Path, baselines_dir: str | Path | None = None, ma
 def trials_wall_s(trials: Sequence[Any], now: datetime) -> float:
     """Seconds in which at least one of ``trials`` (Optuna FrozenTrials) ran: the union of
     their start-to-end spans, a trial still running ending ``now``. The time between the
-    sessions of a study that was stopped and resumed is not in it."""
-    spans = sorted((t.datetime_start, t.datetime_complete or now) for t in trials if t.datetime_start is not None)
+    sessions of a study that was stopped and resumed is not in it: a failed trial ends when
+    its members last published (a trial orphaned by a killed sweeper is failed only when the
+    study resumes)."""
+    spans = sorted((t.datetime_start, _trial_end(t, now)) for t in trials if t.datetime_start is not None)
     total, end = 0.0, None
     for start, stop in spans:
         if end is None or start > end:
@@ -306,6 +308,21 @@ def trials_wall_s(trials: Sequence[Any], now: datetime) -> float:
         elif stop > end:
             total, end = total + (stop - end).total_seconds(), stop
     return total
+
+
+def _trial_end(trial: Any, now: datetime) -> datetime:
+    """When ``trial`` stopped running (naive local time, as Optuna's)."""
+    import optuna
+
+    from octosweep.trial import member_entries
+
+    end = trial.datetime_complete or now
+    if trial.state != optuna.trial.TrialState.FAIL:
+        return end
+    published = [entry["at"] for entry in member_entries(trial.system_attrs).values() if "at" in entry]
+    if not published:
+        return end
+    return max(trial.datetime_start, min(end, datetime.fromtimestamp(max(published))))
 
 
 def _incumbent(sweep: Path, study_name: str, url: str | None) -> tuple[dict[str, Any], dict[str, int], float]:

@@ -9,6 +9,7 @@ import signal
 import statistics
 import subprocess
 import time
+from datetime import datetime
 from pathlib import Path
 from wsgiref.util import setup_testing_defaults
 
@@ -325,6 +326,36 @@ def test_killed_sweep_resumes_and_requeues_its_running_trial(tmp_path):
 
     run_sweep(sweep_dir, *args)  # finished: a third run adds nothing
     assert len(load(sweep_dir).trials) == 5
+
+
+def test_a_sweep_stopped_by_a_signal_requeues_its_running_trial_at_once(tmp_path):
+    """SIGTERM (``kill``, a scheduler's preemption) to a sweep whose jobs are processes: the
+    running trial is failed and re-queued as the sweep stops, not when it resumes, so that
+    its end is when it stopped (a search's wall time: octosweep.validate.trials_wall_s)."""
+    sweep_dir, record = tmp_path / "sweep", tmp_path / "record"
+    args = (*COMMON, "hydra/launcher=mpi", "hydra.sweeper.n_trials=3", "epochs=3", "epoch_s=0.4",
+            f"record_dir={record}")  # fmt: skip
+    proc = subprocess.Popen(
+        sweep_command(sweep_dir, *args), env=sweep_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    deadline = time.monotonic() + 60
+    while not list(record.glob("1-*")):
+        assert proc.poll() is None and time.monotonic() < deadline, "trial 1 never started"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    output = proc.communicate(timeout=60)[0]
+    stopped = datetime.now()
+    assert proc.returncode == 75, output  # the requeue code: the same command resumes
+    trials = load(sweep_dir).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.WAITING], output
+    assert trials[2].system_attrs["failed_trial"] == 1 and trials[2].params == trials[1].params
+    assert trials[1].datetime_complete <= stopped
+    assert "trial(s) 1 re-queued" in output
+
+    run_sweep(sweep_dir, *args)  # the same command again: the re-queued trial runs first
+    trials = load(sweep_dir).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, *[TrialState.COMPLETE] * 2]
+    assert [t.number for t in counted(trials)] == [0, 2, 3]
 
 
 def test_median_pruner_prunes_trials_worse_than_the_median(tmp_path):

@@ -190,8 +190,8 @@ def test_a_grid_per_configuration_names_the_run_dirs_hydra_will(variants):
 
 
 def test_a_search_s_wall_time_counts_the_time_some_trial_ran_once():
-    """Overlapping trials count once, the pause between two sessions not at all, and a trial
-    still running until now."""
+    """Overlapping trials count once, the pause between two sessions not at all (nor the time
+    an orphaned trial waited to be failed), and a trial still running until now."""
     t0, minute = dt.datetime(2026, 12, 25, 10, 0), dt.timedelta(minutes=1)
     study = optuna.create_study()
     spans = [(0, 10), (5, 12), (12, 14), (60, 70)]  # two overlap, one follows at once, one after a pause
@@ -204,7 +204,18 @@ def test_a_search_s_wall_time_counts_the_time_some_trial_ran_once():
             )
         )  # fmt: skip
     assert validate.trials_wall_s(study.trials, now=t0 + 200 * minute) == 24 * 60
+    # Orphaned by a killed sweeper at minute 85 and failed when the study resumed at 300: it
+    # ran until its members last published.
+    last = {"values": [0.0], "done": False, "cpu_s": 5.0, "run": "r", "at": (t0 + 85 * minute).timestamp()}
+    study.add_trial(
+        optuna.trial.FrozenTrial(
+            number=4, state=optuna.trial.TrialState.FAIL, value=None, datetime_start=t0 + 80 * minute,
+            datetime_complete=t0 + 300 * minute, params={}, distributions={}, user_attrs={},
+            system_attrs={"octosweep.member_0": last}, intermediate_values={}, trial_id=4,
+        )
+    )  # fmt: skip
+    assert validate.trials_wall_s(study.trials, now=t0 + 400 * minute) == (24 + 5) * 60
     study.ask()  # a trial started now, still running at `now`
     later = study.trials[-1].datetime_start + 3 * minute
-    assert validate.trials_wall_s(study.trials, now=later) == pytest.approx(24 * 60 + 3 * 60, abs=1)
+    assert validate.trials_wall_s(study.trials, now=later) == pytest.approx((24 + 5 + 3) * 60, abs=1)
     assert _clock(24 * 60 + 7) == "24m 07s" and _clock(2 * 3600 + 19 * 60) == "2h 19m"

@@ -178,11 +178,18 @@ def trial_members(variants: Sequence[str], seeds: Sequence[int]) -> list[list[st
     return [[*variant.split(), f"seed={seed}"] for variant in (variants or [""]) for seed in seeds]
 
 
+def requeue(study: optuna.Study, trial: FrozenTrial) -> None:
+    """Queue a failed trial's params again as a new trial, however often they were retried:
+    its jobs find the runs of the failed one and resume them from their checkpoints."""
+    with _heartbeat_warnings_off():
+        RetryHeartbeatStaleTrialCallback(max_retry=None)(study, trial)
+
+
 class Heartbeat:
     """Records a heartbeat for the given trials every ``interval`` seconds, in a thread.
 
     A trial whose heartbeat is older than the storage's grace period is taken as orphaned
-    by a killed sweeper: fail_stale_trials fails it and RetryHeartbeatStaleTrialCallback re-queues it.
+    by a killed sweeper: fail_stale_trials fails it and :func:`requeue` queues it again.
     """
 
     def __init__(self, storage: BaseHeartbeat, trial_ids: Sequence[int], interval: float) -> None:
@@ -302,7 +309,7 @@ class OptunaSweeperImpl(Sweeper):
                 "hydra.sweeper.storage",
                 heartbeat_interval=self.heartbeat_interval,
                 grace_period=self.grace_period,
-                stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=None),
+                stale_trial_callback=requeue,
             )
         assert isinstance(storage, BaseHeartbeat)  # both kinds of storage keep heartbeats
         # Atomically: the workers of a study write it at once.
@@ -465,9 +472,16 @@ class OptunaSweeperImpl(Sweeper):
             with Heartbeat(storage, [t._trial_id for t in trials], self.heartbeat_interval):
                 # Job numbers follow trial numbers (exactly so unless another sweeper interleaves).
                 results = self.launcher.launch(batch, initial_job_idx=trials[0].number * k)
-        except Exception:
+        except BaseException as stop:
             for trial in trials:
                 study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+            if isinstance(stop, (SystemExit, KeyboardInterrupt)):
+                # Stopped by a signal, the runs checkpointed: re-queued now, as a resume would
+                # re-queue the stale trials, so that each trial ends when it stopped and not
+                # when the study resumes (a search's wall time leaves the pause out).
+                for trial in trials:
+                    requeue(study, study._storage.get_trial(trial._trial_id))
+                log.warning(f"Optuna sweeper: trial(s) {', '.join(str(t.number) for t in trials)} re-queued")
             raise
         labels = [",".join(member) for member in self.members]  # "task=office,seed=1000"
         for i, trial in enumerate(trials):
