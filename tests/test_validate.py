@@ -91,9 +91,11 @@ def test_the_incumbent_runs_on_the_test_seeds_beside_the_baseline_and_a_second_c
     assert len(trial_runs) == 2
     cost = sum(pd.read_csv(run / "progress.csv").cpu_s.iloc[-1] for run in trial_runs)
     assert f"The search: 2 runs of its 2 trials, **{cost:,.1f} CPU seconds**" in page
-    # Its wall time: the two trials ran one after the other.
+    # Its wall time: from the first trial's start to the last one's end, less any gap between the two.
     study = optuna.load_study(study_name="tune_quick", storage=f"sqlite:///{sweep / 'optuna.db'}")
-    ran = sum((t.datetime_complete - t.datetime_start).total_seconds() for t in study.trials)
+    first, second = sorted((t.datetime_start, t.datetime_complete) for t in study.trials)
+    gap = max(second[0] - first[1], dt.timedelta(0))
+    ran = (max(first[1], second[1]) - first[0] - gap).total_seconds()
     assert f"It ran for **{_clock(ran)} of wall time**" in page
     assert "python -m octosweep.validate" in page and "hydra/sweeper=grid" in page
 
