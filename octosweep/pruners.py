@@ -36,14 +36,11 @@ class FloorPruner(optuna.pruners.BasePruner):
         last = trial.last_step
         if last is None:
             return self.inner.prune(study, trial)
-        if last >= self.step and max(self._best_shown(study, trial, last).values()) <= self.floor:
-            return True
-        if (
-            self.variant_step is not None
-            and last >= self.variant_step
-            and min(self._best_shown(study, trial, last).values()) <= self.floor
-        ):
-            return True
+        variant_due = self.variant_step is not None and last >= self.variant_step
+        if last >= self.step or variant_due:
+            best = self._best_shown(study, trial, last).values()
+            if (last >= self.step and max(best) <= self.floor) or (variant_due and min(best) <= self.floor):
+                return True
         return self.inner.prune(study, trial)
 
     def _best_shown(self, study: optuna.Study, trial: FrozenTrial, step: int) -> dict[str, float]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -195,6 +196,27 @@ def member_costs(system_attrs: Mapping[str, Any], number: int = -1) -> dict[str,
 def trial_cpu_s(system_attrs: Mapping[str, Any]) -> float:
     """CPU seconds a trial's members' runs have spent so far."""
     return sum(member_costs(system_attrs).values())
+
+
+def trials_wall_s(trials: Sequence[optuna.trial.FrozenTrial], now: datetime) -> float:
+    """Seconds in which at least one of a study's ``trials`` ran: the union of their spans, a
+    trial still running ending ``now`` (naive local times, as Optuna's). The pause between
+    the sessions of a resumed study is not in it: a failed trial ends when its members last
+    published, since one orphaned by a killed sweeper is failed only when the study resumes."""
+    total, reached = 0.0, None
+    for start, stop in sorted((t.datetime_start, _trial_end(t, now)) for t in trials if t.datetime_start):
+        start = start if reached is None else max(start, reached)
+        if stop > start:
+            total, reached = total + (stop - start).total_seconds(), stop
+    return total
+
+
+def _trial_end(trial: optuna.trial.FrozenTrial, now: datetime) -> datetime:
+    end = trial.datetime_complete or now
+    published = [entry["at"] for entry in member_entries(trial.system_attrs).values() if "at" in entry]
+    if trial.state != optuna.trial.TrialState.FAIL or not published:
+        return end
+    return max(trial.datetime_start, min(end, datetime.fromtimestamp(max(published))))
 
 
 def open_trial(trial_cfg: Mapping[str, Any] | None, run: str | Path | None = None) -> TrialReporter | None:

@@ -91,7 +91,7 @@ class Plan:
     direction: str
     incumbent: dict[str, Any]  # number, value, params
     trials: dict[str, int]  # the study's trials by state
-    wall_s: float  # seconds in which some trial of the study ran (:func:`trials_wall_s`)
+    wall_s: float  # seconds in which some trial of the study ran (octosweep.trial.trials_wall_s)
     tuning_seeds: list[int]
     test_seeds: list[int]
     variants: list[str]
@@ -294,43 +294,13 @@ def read_plan(sweep_dir: str | Path, baselines_dir: str | Path | None = None, ma
     return plan
 
 
-def trials_wall_s(trials: Sequence[Any], now: datetime) -> float:
-    """Seconds in which at least one of ``trials`` (Optuna FrozenTrials) ran: the union of
-    their start-to-end spans, a trial still running ending ``now``. The time between the
-    sessions of a study that was stopped and resumed is not in it: a failed trial ends when
-    its members last published (a trial orphaned by a killed sweeper is failed only when the
-    study resumes)."""
-    spans = sorted((t.datetime_start, _trial_end(t, now)) for t in trials if t.datetime_start is not None)
-    total, end = 0.0, None
-    for start, stop in spans:
-        if end is None or start > end:
-            total, end = total + (stop - start).total_seconds(), stop
-        elif stop > end:
-            total, end = total + (stop - end).total_seconds(), stop
-    return total
-
-
-def _trial_end(trial: Any, now: datetime) -> datetime:
-    """When ``trial`` stopped running (naive local time, as Optuna's)."""
-    import optuna
-
-    from octosweep.trial import member_entries
-
-    end = trial.datetime_complete or now
-    if trial.state != optuna.trial.TrialState.FAIL:
-        return end
-    published = [entry["at"] for entry in member_entries(trial.system_attrs).values() if "at" in entry]
-    if not published:
-        return end
-    return max(trial.datetime_start, min(end, datetime.fromtimestamp(max(published))))
-
-
 def _incumbent(sweep: Path, study_name: str, url: str | None) -> tuple[dict[str, Any], dict[str, int], float]:
     """The study's best trial (number, value, params), its trials by state and the wall
     seconds they ran in."""
     import optuna
 
     from octosweep.storage import normalized, open_storage
+    from octosweep.trial import trials_wall_s
 
     if url is None:
         if not (sweep / "optuna.db").is_file():

@@ -16,6 +16,7 @@ from conftest import ROOT, TINY, app_env
 
 from analysis.validation import _clock
 from octosweep import validate
+from octosweep.trial import trials_wall_s
 
 # One baseline: the preset's her_fast left out.
 BASELINE = [
@@ -205,7 +206,7 @@ def test_a_search_s_wall_time_counts_the_time_some_trial_ran_once():
                 intermediate_values={}, trial_id=number,
             )
         )  # fmt: skip
-    assert validate.trials_wall_s(study.trials, now=t0 + 200 * minute) == 24 * 60
+    assert trials_wall_s(study.trials, now=t0 + 200 * minute) == 24 * 60
     # Orphaned by a killed sweeper at minute 85 and failed when the study resumed at 300: it
     # ran until its members last published.
     last = {"values": [0.0], "done": False, "cpu_s": 5.0, "run": "r", "at": (t0 + 85 * minute).timestamp()}
@@ -216,8 +217,8 @@ def test_a_search_s_wall_time_counts_the_time_some_trial_ran_once():
             system_attrs={"octosweep.member_0": last}, intermediate_values={}, trial_id=4,
         )
     )  # fmt: skip
-    assert validate.trials_wall_s(study.trials, now=t0 + 400 * minute) == (24 + 5) * 60
+    assert trials_wall_s(study.trials, now=t0 + 400 * minute) == (24 + 5) * 60
     study.ask()  # a trial started now, still running at `now`
     later = study.trials[-1].datetime_start + 3 * minute
-    assert validate.trials_wall_s(study.trials, now=later) == pytest.approx((24 + 5 + 3) * 60, abs=1)
+    assert trials_wall_s(study.trials, now=later) == pytest.approx((24 + 5 + 3) * 60, abs=1)
     assert _clock(24 * 60 + 7) == "24m 07s" and _clock(2 * 3600 + 19 * 60) == "2h 19m"

@@ -1,13 +1,9 @@
 # @package _global_
 # The main search: what solves WallFar and Office fastest in CPU seconds, from her_ddpg's
-# values (search/space/around_her_ddpg.yaml), nothing queued. A trial runs its params on both
-# tasks x tuning seeds 1000-1002 at once (6 runs, so that the pruner sees them together); its
-# value is its worse task's: the mean of that task's runs' projected time to solve
-# (octosweep/objective.py), and so is what the pruner ranks at each step. Hyperband
-# prunes on CPU seconds, a floor cuts what shows no success by 120 of them (on a task: 180),
-# and the study ends once its runs have spent 11,000 (within 2 hours here, its last trial included). The incumbent is
-# then judged on test seeds 2000-2009 beside her_ddpg and her_fast (python -m octosweep.validate).
-# Why each setting is what it is: docs/results/solve_hard/NOTES.md.
+# values (search/space/around_her_ddpg.yaml), nothing queued. A trial runs on both tasks x
+# tuning seeds 1000-1002 and is as good as its worse task; Hyperband and two floors prune on
+# CPU seconds; the incumbent is judged on test seeds 2000-2009 beside her_ddpg and her_fast.
+# Evidence for each setting: docs/results/solve_hard/NOTES.md.
 #   python -m octosweep -m +search=solve_hard
 #   python -m benchmarks.tuners --search solve_hard --tuners tpe_hyperband --root multirun/solve_hard --page docs/results/solve_hard
 defaults:
@@ -37,7 +33,7 @@ hydra:
   sweeper:
     study_name: ${name}
     n_trials: 500     # max_cpu_s ends the study first
-    max_cpu_s: 11000  # a search gets 1.7-1.75 CPU s a wall second here: NOTES.md
+    max_cpu_s: 11000  # under 2 hours of wall time here, its last trial included
     n_jobs: 1
     seeds_per_trial: 3
     variants: [task=wall_far, task=office]
