@@ -216,7 +216,7 @@ def _trial_end(trial: optuna.trial.FrozenTrial, now: datetime) -> datetime:
     published = [entry["at"] for entry in member_entries(trial.system_attrs).values() if "at" in entry]
     if trial.state != optuna.trial.TrialState.FAIL or not published:
         return end
-    return max(trial.datetime_start, min(end, datetime.fromtimestamp(max(published))))
+    return max(trial.datetime_start or end, min(end, datetime.fromtimestamp(max(published))))
 
 
 def open_trial(trial_cfg: Mapping[str, Any] | None, run: str | Path | None = None) -> TrialReporter | None:
