@@ -54,7 +54,9 @@ solved count: a run not solved counts as slower than any solved one, and a quant
 falls on (or between) unsolved runs is null.
 Prints the table and writes ``reports/bench/peer.json`` with every run, the settings and the
 machine (cpu count, platform, load average before and after); ``--page DIR`` also writes the
-tables as ``DIR/README.md``, a results page. Each run is appended to ``<out>.runs.jsonl`` as
+tables as ``DIR/README.md``, a results page, which names each variant that flies another env
+than the peers (``collision=slide``: ``env_changes``) and leaves it out of the best of ours
+against the best peer. Each run is appended to ``<out>.runs.jsonl`` as
 it ends, with the settings of its side (a peer's values and budget, or a variant's
 overrides and epochs), so the same command again (after a kill, or with more tasks, seeds,
 peers or variants) runs only what is missing, invocations of other tasks, seeds or sides may
@@ -217,6 +219,25 @@ def make_env(task: str):
         )
         env = gym.wrappers.TransformObservation(env, lambda obs: {**obs, "observation": np.zeros(1, np.float32)}, space)
     return env
+
+
+def env_changes(tasks: list[str], variants: dict[str, list[str]]) -> dict[str, dict[str, list]]:
+    """Per variant that flies another env than the peers (``make_env``'s), the env kwargs it
+    changes on the first task where it does, as ``{key: [the peers' value, the variant's]}``:
+    ``collision=slide``, say, is a lever of ours but not the peers' task."""
+    from octosweep.config import compose
+    from octosweep.environment import env_kwargs
+
+    changes: dict[str, dict[str, list]] = {}
+    for task in tasks:
+        peers = env_kwargs(compose(f"task={task}", "goal_frame=absolute"))
+        for name, overrides in variants.items():
+            ours = env_kwargs(compose(f"task={task}", "goal_frame=absolute", *overrides))
+            changed = {key: [peers.get(key), ours.get(key)] for key in sorted({*peers, *ours})}
+            changed = {key: values for key, values in changed.items() if values[0] != values[1]}
+            if changed and name not in changes:
+                changes[name] = changed
+    return changes
 
 
 def solve_callback(
@@ -593,6 +614,10 @@ def _final_success(records: list[dict]) -> str:
     return f"{np.median(values):.2f}" if values else "-"
 
 
+def _env_change(changed: dict[str, list]) -> str:
+    return ", ".join(f"{key} {ours} (the peers': {peers})" for key, (peers, ours) in changed.items())
+
+
 def _table(heading: str, what: str, sides: list[str], rows: dict[str, list[str]]) -> list[str]:
     return [
         f"## {heading}",
@@ -611,6 +636,8 @@ def page(report: dict, command: str) -> str:
     peers, budget, ours = report["peers"], report["peer_budget"], report["ours"]
     variants = list(ours["variants"])
     sides = [*variants, *peers]
+    changes = ours.get("env_changes", {})
+    same_env = [name for name in variants if name not in changes]
     commits = sorted({r["commit"] for r in report["runs"] if r.get("commit")}) or ["not recorded"]
     lines = [
         "# Results: octosweep against the plain SB3 peers",
@@ -627,6 +654,7 @@ def page(report: dict, command: str) -> str:
         *(
             f"- Ours `{name}`: `python -m octosweep task=<task> goal_frame=absolute seed=<seed> "
             f"{' '.join(overrides)} stop.threshold={report['threshold']} epochs={ours['epochs']}`"
+            + (f"; not the peers' env: {_env_change(changes[name])}" if name in changes else "")
             for name, overrides in ours["variants"].items()
         ),
         "- Ours, every variant: the task's protocol otherwise; solved at the first epoch whose test success reaches "
@@ -653,13 +681,18 @@ def page(report: dict, command: str) -> str:
         "## The best of ours against the best peer",
         "",
         "Per task and metric, the best peer's median over the best variant of ours (each named): above 1, ours "
-        "needs less.",
+        "needs less."
+        + (
+            f" Only variants on the peers' env count here, not {', '.join(f'`{name}`' for name in changes)}."
+            if changes
+            else ""
+        ),
         "",
         "| task | updates | CPU s | wall s |",
         "|---|---|---|---|",
         *(
             f"| {task} | "
-            + " | ".join(ratio(summary, variants, list(peers), m) for m in ("updates", "cpu_s", "wall_s"))
+            + " | ".join(ratio(summary, same_env, list(peers), m) for m in ("updates", "cpu_s", "wall_s"))
             + " |"
             for task, summary in summaries.items()
         ),
@@ -791,7 +824,7 @@ def main() -> None:
         "smoke": args.smoke,
         "peers": {name: {**peers[name], "library": library(peers[name]["algo"])} for name in chosen},
         "peer_budget": peer_budget,
-        "ours": {"epochs": args.epochs, "variants": variants},
+        "ours": {"epochs": args.epochs, "variants": variants, "env_changes": env_changes(args.tasks, variants)},
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
         "load_average_before": load_before,

@@ -12,6 +12,7 @@ from analysis.stats import solved_quantile as quantile
 from benchmarks.peer import (
     PEERS,
     append_finished,
+    env_changes,
     load_finished,
     make_env,
     ours_overrides,
@@ -259,6 +260,7 @@ def test_page_sets_every_variant_beside_every_peer_and_the_best_against_the_best
         "ours": {
             "epochs": 75,
             "variants": {"fast": ["agent=her_fast"], "slide": ["agent=her_fast", "collision=slide"]},
+            "env_changes": {"slide": {"collision": ["stay", "slide"]}},
         },
         "parallel": 1,
         "ran_now": 5,
@@ -271,7 +273,10 @@ def test_page_sets_every_variant_beside_every_peer_and_the_best_against_the_best
     }
     lines = page(report, "python -m benchmarks.peer --tasks wall_near").splitlines()
     assert "`python -m benchmarks.peer --tasks wall_near`" in lines[4]
-    assert any(line.startswith("- Ours `slide`:") and "agent=her_fast collision=slide" in line for line in lines)
+    ours = {name: next(line for line in lines if line.startswith(f"- Ours `{name}`:")) for name in sides[:2]}
+    assert "agent=her_fast collision=slide" in ours["slide"]
+    assert "not the peers' env: collision slide (the peers': stay)" in ours["slide"]
+    assert "not the peers' env" not in ours["fast"]
     assert list(page_cells(lines, "Solved seeds")["wall_near"]) == list(sides)
     assert page_cells(lines, "Solved seeds")["wall_near"]["tqc_push"] == "0 / 1"
     assert page_cells(lines, "Wall seconds to solve")["wall_near"]["td3"] == "30.0 [30.0, 30.0]"
@@ -282,13 +287,20 @@ def test_page_sets_every_variant_beside_every_peer_and_the_best_against_the_best
     assert (final["fast"], final["tqc_push"], final["slide"]) == ("1.00", "0.20", "-")
     best = lines[lines.index("## The best of ours against the best peer") :]
     row = next(line for line in best if line.startswith("| wall_near")).strip("| ").split(" | ")
-    # updates: tqc_reach's 7 over slide's 50; CPU: a tie at 8; wall: tqc_reach's 20 over fast's 10
-    assert row == ["wall_near", "0.1x (tqc_reach / slide)", "1.0x (td3 / fast)", "2.0x (tqc_reach / fast)"]
+    # slide flies another env, so fast is the best of ours: updates, tqc_reach's 7 over fast's 100
+    # (slide's 50 left out); CPU: a tie at 8; wall: tqc_reach's 20 over fast's 10
+    assert row == ["wall_near", "0.1x (tqc_reach / fast)", "1.0x (td3 / fast)", "2.0x (tqc_reach / fast)"]
+    assert any("Only variants on the peers' env count here, not `slide`." in line for line in best)
     settings = {name: next(line for line in lines if line.startswith(f"- Peer `{name}`")) for name in sides[2:]}
     assert "`TD3`" in settings["td3"] and "256 x 256 x 256" in settings["td3"] and "noise std 0.2" in settings["td3"]
     assert "FetchReach-v1" in settings["tqc_reach"] and "n_critics 1" in settings["tqc_reach"]
     assert "batch 2048" in settings["tqc_push"] and "after 100 steps" in settings["tqc_push"]
     assert all("no action noise" in settings[name] and "ent_coef auto" in settings[name] for name in sides[3:])
+
+
+def test_a_variant_that_changes_the_collision_rule_flies_another_env_than_the_peers():
+    variants = {"fast": ["agent=her_fast"], "slide": ["agent=her_fast", "collision=slide"]}
+    assert env_changes(["wall_near", "office"], variants) == {"slide": {"collision": ["stay", "slide"]}}
 
 
 def test_the_peer_runs_where_the_observation_is_empty():
