@@ -10,7 +10,7 @@ PEERS) once:
 
 * **peers**: ``<Algo>("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, ...)`` on
   ``gym.make(task.id, max_episode_steps=task.max_episode_steps, **env_kwargs(cfg))``, with the
-  kwargs octosweep's own runs use (``compose("task=<task>", "goal_frame=absolute")``), one
+  kwargs octosweep's own runs use (``task_config(task)``: ``compose("task=<task>", "goal_frame=absolute")``), one
   torch thread, at rl-baselines3-zoo's settings for goal envs (PEERS below):
 
   - ``td3``: stable-baselines3's TD3. From hyperparams/her.yml, TD3 "her paper" (parking-v0,
@@ -201,15 +201,22 @@ def library(algo: str) -> str:
     return f"{module.__name__.replace('_', '-')} {module.__version__}"
 
 
+def task_config(task: str, *overrides: str):
+    """The app's config of ``task`` in the absolute goal frame: with no ``overrides``, the one
+    the peers' env is made from."""
+    from octosweep.config import compose
+
+    return compose(f"task={task}", "goal_frame=absolute", *overrides)
+
+
 def make_env(task: str):
     """The task's env, made with exactly the kwargs octosweep's runs use."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the octree/ ids)
-    from octosweep.config import compose
     from octosweep.environment import env_kwargs
 
-    cfg = compose(f"task={task}", "goal_frame=absolute")
+    cfg = task_config(task)
     env = gym.make(cfg.task.id, max_episode_steps=cfg.task.max_episode_steps, **env_kwargs(cfg))
     if env.observation_space["observation"].shape == (0,):
         # WallBlind in the absolute frame observes nothing but its goals, and SB3's predict
@@ -225,16 +232,15 @@ def env_changes(tasks: list[str], variants: dict[str, list[str]]) -> dict[str, d
     """Per variant that flies another env than the peers (``make_env``'s), the env kwargs it
     changes on the first task where it does, as ``{key: [the peers' value, the variant's]}``:
     ``collision=slide``, say, is a lever of ours but not the peers' task."""
-    from octosweep.config import compose
     from octosweep.environment import env_kwargs
 
     changes: dict[str, dict[str, list]] = {}
     for task in tasks:
-        peers = env_kwargs(compose(f"task={task}", "goal_frame=absolute"))
+        peers = env_kwargs(task_config(task))
         for name, overrides in variants.items():
-            ours = env_kwargs(compose(f"task={task}", "goal_frame=absolute", *overrides))
-            changed = {key: [peers.get(key), ours.get(key)] for key in sorted({*peers, *ours})}
-            changed = {key: values for key, values in changed.items() if values[0] != values[1]}
+            ours = env_kwargs(task_config(task, *overrides))
+            keys = sorted(key for key in {*peers, *ours} if peers.get(key) != ours.get(key))
+            changed = {key: [peers.get(key), ours.get(key)] for key in keys}
             if changed and name not in changes:
                 changes[name] = changed
     return changes
